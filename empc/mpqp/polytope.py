@@ -12,10 +12,12 @@ import sys
 import daqp
 import highspy
 import numpy as np
+from scipy.spatial import HalfspaceIntersection, QhullError, cKDTree
 
 from .. import tolerances as tol
 
 _EQUALITY = 5          # DAQP's sense flag of an equality row
+_DAQP_FEASIBILITY = 1e-8   # largest row violation accepted from DAQP
 
 
 class LPCounter:
@@ -34,11 +36,12 @@ class LPCounter:
                               ("dual_feasibility_tolerance", tol.LP)):
             self._solver.setOptionValue(option, value)
 
-    def solve(self, c, A_ub, b_ub, A_eq=None, b_eq=None, upper=None, exact=False):
+    def solve(self, c, A_ub, b_ub, A_eq=None, b_eq=None, upper=None, exact=False, duals=False):
         """Minimise c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, and x[-1] <= upper if given (all other
         variables free). Returns x, or None when infeasible. ``exact`` asks for HiGHS's simplex, whose
         solutions are accurate to its 1e-9 feasibility tolerance (DAQP's proximal iterations stop
-        near 1e-7), for decisions at the scale of the tolerances."""
+        near 1e-7), for decisions at the scale of the tolerances. With ``duals`` (inequality rows
+        only, DAQP only) returns (x, multipliers of the rows of A_ub), or (None, None)."""
         self.count += 1
         if exact:
             return self._highs(c, A_ub, b_ub, A_eq, b_eq, upper)
@@ -50,11 +53,20 @@ class LPCounter:
             rows.append(np.eye(1, len(c), len(c) - 1)), hi.append([upper]), lo.append([-1e30])
             sense.append(np.zeros(1, np.int32))
         A = np.ascontiguousarray(np.vstack(rows), dtype=float)
-        x, _, flag, _ = daqp.solve(np.zeros((len(c), len(c))), c, A, np.concatenate(hi).astype(float),
-                                   np.concatenate(lo).astype(float), np.concatenate(sense),
-                                   primal_tol=tol.LP, eps_prox=1e-6)
+        hi, lo = np.concatenate(hi).astype(float), np.concatenate(lo).astype(float)
+        x, _, flag, info = daqp.solve(np.zeros((len(c), len(c))), c, A, hi, lo, np.concatenate(sense),
+                                      primal_tol=tol.LP, eps_prox=1e-6)
+        # DAQP may report an optimum that violates rows (seen at 1e-1 on ill-scaled Chebyshev LPs):
+        # only a point that satisfies the rows is taken.
+        x = np.asarray(x)
         if flag >= 1:
-            return np.asarray(x)
+            Ax = A @ x
+            if max(np.max(Ax - hi), np.max(lo - Ax)) > _DAQP_FEASIBILITY:
+                flag = 0
+        if duals:
+            return (x, np.asarray(info["lam"])[:len(b_ub)]) if flag >= 1 else (None, None)
+        if flag >= 1:
+            return x
         # DAQP also reports thin but feasible sets (width ~1e-7) as infeasible: HiGHS decides.
         return self._highs(c, A_ub, b_ub, A_eq, b_eq, upper)
 
@@ -121,15 +133,19 @@ def group_parallel(G, g):
     The representative is the tightest row (smallest g) of its group; the other rows with that normal
     are implied by it, and those with the same offset are the same hyperplane (their tags merge).
     """
-    close = np.max(np.abs(G[:, None, :] - G[None, :, :]), axis=2) <= tol.SAME_HYPERPLANE
-    if np.count_nonzero(close) == len(G):                   # no two rows share a normal
+    pairs = cKDTree(G).query_pairs(tol.SAME_HYPERPLANE, p=np.inf, output_type="ndarray")
+    if len(pairs) == 0:                                     # no two rows share a normal
         return [(i, np.array([i])) for i in range(len(G))]
+    close = [[] for _ in range(len(G))]
+    for i, j in pairs.tolist():
+        close[i].append(j)
+        close[j].append(i)
     assigned = np.zeros(len(G), dtype=bool)
     groups = []
     for i in np.argsort(g, kind="stable"):
         if assigned[i]:
             continue
-        members = np.flatnonzero(close[i] & ~assigned)
+        members = np.array(sorted([i] + [j for j in close[i] if not assigned[j]]))
         assigned[members] = True
         groups.append((int(i), members[g[members] - g[i] <= tol.SAME_HYPERPLANE]))
     return groups
@@ -158,14 +174,14 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
     return x[:n], float(x[n])
 
 
-def minimal_form(lp: LPCounter, G, g, center, exact=False):
+def minimal_form(lp: LPCounter, G, g, center):
     """Indices of the non-redundant rows of {G x <= g} (unit-norm rows, no duplicates, bounded).
 
     Rays from the interior point ``center`` along each row's normal find most facets without an LP:
     the first hyperplane a ray meets, if it meets it alone, is a facet. Each remaining row costs one
-    LP: max G_i x over the other rows; a feasible point beyond g_i proves a facet, and redundancy is
-    only concluded from HiGHS (always, with ``exact``), since DAQP's approximate optimum may fall short
-    of the maximum.
+    LP (DAQP): max G_i x over the other rows; a feasible point beyond g_i proves a facet, and
+    redundancy is concluded only from a proof, the multipliers' Farkas certificate (:func:`_dual_bound`)
+    or HiGHS's optimum, since DAQP's approximate optimum may fall short of the maximum.
     """
     m = len(G)
     slack = g - G @ center
@@ -186,11 +202,55 @@ def minimal_form(lp: LPCounter, G, g, center, exact=False):
         others[i] = False
         A_ub = np.vstack([G[others], G[i]])
         b_ub = np.concatenate([g[others], [g[i] + 1.0]])
-        x = lp.solve(-G[i], A_ub, b_ub, exact=exact)
+        x, lam = lp.solve(-G[i], A_ub, b_ub, duals=True)
         if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(A_ub[:-1] @ x <= b_ub[:-1] + tol.LP):
             continue                        # a feasible point beyond row i: certainly a facet
-        if not exact:                       # DAQP's approximate optimum cannot prove redundancy
-            x = lp.solve(-G[i], A_ub, b_ub, exact=True)
+        if x is not None and _dual_bound(A_ub[:-1], b_ub[:-1], G[i], lam[:-1]) <= g[i] + tol.REDUNDANCY:
+            keep[i] = False                 # G_i x <= g_i proved from the other rows
+            continue
+        x = lp.solve(-G[i], A_ub, b_ub, exact=True)        # DAQP's approximate optimum decides nothing
         if x is None or G[i] @ x <= g[i] + tol.REDUNDANCY:
             keep[i] = False
     return np.flatnonzero(keep)
+
+
+def _dual_bound(A, b, a, lam, support=1e-10, residual=1e-12):
+    """An upper bound on a'x over {A x <= b} from LP multipliers: with a = A_S' y, y >= 0 on the rows
+    S where lam is positive (y refitted there by least squares), a'x = y'A_S x <= y'b_S (Farkas). The
+    refit's residual r adds |r| |x| <= |r| * 4 sqrt(n) (these sets lie in about twice the [-1, 1]
+    box); inf when the rows do not reproduce a to ``residual``."""
+    S = np.flatnonzero(lam > support)
+    if len(S) == 0:
+        return np.inf
+    y, *_ = np.linalg.lstsq(A[S].T, a, rcond=None)
+    r = np.linalg.norm(A[S].T @ y - a)
+    if np.any(y < 0) or r > residual:
+        return np.inf
+    return float(y @ b[S] + 4.0 * np.sqrt(len(a)) * r)
+
+
+def vertices(lp, G, h, center, joggle=True):
+    """Vertices of the bounded {G t <= h} (unit-norm rows), ``center`` inside it. Qhull may need to
+    joggle the input (perturbing the vertices) when a centre away from the facets does not help;
+    without ``joggle`` it raises QhullError then."""
+    if G.shape[1] == 1:
+        a = G[:, 0]
+        return np.array([[np.max(h[a < 0] / a[a < 0])], [np.min(h[a > 0] / a[a > 0])]])
+    halfspaces = np.hstack([G, -h[:, None]])
+
+    def intersect(center, options=None):
+        return np.unique(HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections, axis=0)
+
+    try:
+        return intersect(center)
+    except QhullError:           # centre too close to a facet for Qhull: recentre, and joggle if need be
+        n = G.shape[1]
+        x = lp.solve(-np.eye(1, n + 1, n).ravel(), np.hstack([G, np.ones((len(G), 1))]), h, upper=1.0,
+                     exact=True)
+        center = center if x is None else x[:n]
+        try:
+            return intersect(center)
+        except QhullError:
+            if not joggle:
+                raise
+            return intersect(center, "QJ")

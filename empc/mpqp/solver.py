@@ -134,7 +134,7 @@ class _Enumerator:
         if center is None or radius < tol.MIN_RADIUS:
             self.rejected.add(key)
             return None
-        facets = minimal_form(self.lp, G[reps], g[reps], center, exact=radius < tol.THIN)
+        facets = minimal_form(self.lp, G[reps], g[reps], center)
         tags = [tuple(zip(kinds[groups[f][1]].tolist(), index[groups[f][1]].tolist())) for f in facets]
         return _Candidate(key, G[reps[facets]], g[reps[facets]], tags, lam, Kz, kz, center, radius)
 
@@ -389,8 +389,9 @@ class _Enumerator:
             k = cand.kz - K @ c
             regions.append(Region(E=E, e=e, K=K, k=k, active=cand.active, neighbours=tuple(nbs),
                                   center=c + s * cand.center, radius=cand.radius))
-        rows = np.vstack([np.hstack([np.eye(self.n), np.ones((self.n, 1))]),
-                          np.hstack([-np.eye(self.n), np.ones((self.n, 1))])] + [r[None] for r in self.boundary])
+        rows = np.unique(np.vstack([np.hstack([np.eye(self.n), np.ones((self.n, 1))]),
+                                    np.hstack([-np.eye(self.n), np.ones((self.n, 1))])] + [r[None] for r in self.boundary]),
+                         axis=0)             # facets are found once from each region beside them
         groups = group_parallel(rows[:, :-1], rows[:, -1])
         reps = np.array([grp[0] for grp in groups], dtype=int)
         Gf, gf = rows[reps, :-1], rows[reps, -1]
