@@ -46,7 +46,7 @@ def _compile(args) -> int:
     m = read_manifest(folder)
     print(f"{m['name']}: {m['regions']} regions, {m['laws']} distinct laws, tree depth {m['depth']} "
           f"({m['nodes']} nodes), {m['table_bytes']} table bytes ({m['real']}), "
-          f"{m['worst_case_multiply_adds']} multiply-adds worst case")
+          f"{m['worst_case_multiply_adds']} multiply-adds worst case; coverage {_coverage_text(m['coverage'])}")
     print(f"wrote {folder} ({', '.join(sorted(m['files']))}, manifest.json)")
     return 0
 
@@ -67,6 +67,13 @@ def _verify(args) -> int:
     print(f"closed loop, {r['closed_loop_steps']} steps ({r['closed_loop_outside']} outside Theta_f): "
           f"max |u - u_online| python {error(r['closed_loop_python_error'])}, "
           f"C {error(r['closed_loop_c_error'])}")
+    cov = r["coverage"]
+    if cov["coverage"] == "certified":
+        print(f"coverage of Theta_f: certified ({cov['facets']} facets checked, {cov['lps']} LPs; "
+              f"manifest: {_coverage_text(r['manifest_coverage'])})")
+    else:
+        print(f"coverage of Theta_f: {cov['coverage']} at theta = [{', '.join(f'{x:.6g}' for x in cov['point'])}] "
+              f"(beyond facet {cov['facet']} of region {cov['region']})")
     verdict = "PASS" if r["passed"] else "FAIL"
     limits = f"tolerance {r['tolerance']:g}" + (f", C {r['c_tolerance']:g}" if r["c_tolerance"] != r["tolerance"]
                                                else "")
@@ -89,8 +96,15 @@ def _info(args) -> int:
           f"sample time {m['sample_time']:g} s")
     print(f"  {m['regions']} regions, {m['laws']} distinct laws, tree depth {m['depth']} ({m['nodes']} nodes), "
           f"{m['table_bytes']} table bytes, {m['worst_case_multiply_adds']} multiply-adds worst case")
+    print(f"  coverage of Theta_f: {_coverage_text(m.get('coverage', 'unchecked'))}")
     print(f"  spec sha256 {m['spec_sha256']}, content sha256 {m['content_sha256']}")
     return 0
+
+
+def _coverage_text(entry) -> str:
+    if isinstance(entry, dict):
+        return f"{entry['status']} at theta = [{', '.join(f'{x:.6g}' for x in entry['point'])}]"
+    return entry
 
 
 def _bound(value, none):

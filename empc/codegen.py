@@ -78,6 +78,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
     from .estimator import kalman_filter
     from .formulation import build_mpqp
     from .mpqp import solve_mpqp
+    from .mpqp.coverage import certify_coverage
     from .tree import build_tree
 
     targets, real = _check_targets(targets), _check_real(spec.codegen.real if real is None else real)
@@ -92,10 +93,12 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         kf = kalman_filter(spec)                # before the enumeration: a bad estimator fails fast
         with _budget(spec, "explicit.max_regions"), _infeasible(spec, problem):
             partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions, progress=progress)
+        coverage = certify_coverage(partition)
         with _budget(spec, "codegen.max_table_bytes"):
             tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
                               spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes)
-        files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition))
+        files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
+                       coverage=coverage_entry(coverage))
     return write_folder(files, out_dir, spec.name, force=force)
 
 
@@ -153,7 +156,7 @@ def _infeasibility_key(spec, problem) -> str:
 # Rendering: tree + filter -> {file name: bytes}
 
 
-def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None) -> dict[str, bytes]:
+def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None, coverage=None) -> dict[str, bytes]:
     """The generated files (name -> content), ``manifest.json`` included.
 
     Parameters
@@ -167,6 +170,8 @@ def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None) ->
         As in :func:`compile`.
     n_regions : int, optional
         Critical regions of the partition; default ``len(tree.region_law)``.
+    coverage : str or dict, optional
+        The manifest's ``coverage`` entry (:func:`coverage_entry`); default ``"unchecked"``.
     """
     targets, real = _check_targets(targets), _check_real(real)
     _check_shapes(spec, tree, kf)
@@ -183,8 +188,18 @@ def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None) ->
         if "{{" in text or "{%" in text:
             raise RuntimeError(f"template markup left in the rendered {name}")
     files[MANIFEST] = _manifest(spec, tree, real, spec_hash, files, targets,
-                                len(tree.region_law) if n_regions is None else n_regions)
+                                len(tree.region_law) if n_regions is None else n_regions,
+                                "unchecked" if coverage is None else coverage)
     return files
+
+
+def coverage_entry(report) -> str | dict:
+    """The manifest's record of :func:`empc.mpqp.coverage.certify_coverage`: ``"certified"``, or the
+    first failure with its point (``{"status": "hole" | "undecided", "point": theta, ...}``)."""
+    if report["coverage"] == "certified":
+        return "certified"
+    return {"status": report["coverage"], "point": [float(x) for x in report["point"]],
+            "region": int(report["region"]), "facet": int(report["facet"])}
 
 
 def spec_sha256(spec) -> str:
@@ -417,7 +432,7 @@ def _c_tables(tree, kf, real) -> dict:
     }
 
 
-def _manifest(spec, tree, real, spec_hash, files, targets, n_regions) -> bytes:
+def _manifest(spec, tree, real, spec_hash, files, targets, n_regions, coverage) -> bytes:
     from . import __version__
 
     file_hashes = {name: hashlib.sha256(content).hexdigest() for name, content in sorted(files.items())}
@@ -444,6 +459,7 @@ def _manifest(spec, tree, real, spec_hash, files, targets, n_regions) -> bytes:
         "references": [plant.outputs[i] for i in spec.mpc.tracked],
         "estimator_states": [f"x.{s}" for s in plant.states] + list(spec.theta_names[spec.nx:spec.nx + spec.nd]),
         "regions": int(n_regions),
+        "coverage": coverage,
         "laws": int(tree.n_laws),
         "depth": int(tree.depth),
         "nodes": int(tree.n_nodes),

@@ -13,9 +13,6 @@ SAME_HYPERPLANE = 1e-9
 #: A region is full-dimensional when its Chebyshev ball has at least this radius.
 MIN_RADIUS = 1e-9
 
-#: Regions thinner than this (Chebyshev radius) get their minimal form from exact (HiGHS) LPs.
-THIN = 1e-3
-
 #: A half-space is redundant in a region when it cannot be violated by more than this.
 REDUNDANCY = 1e-9
 
@@ -49,3 +46,19 @@ SAME_LAW = 1e-9
 
 #: Default tolerance of verification against the online QP (inputs, absolute).
 VERIFY = 1e-6
+
+#: Coverage certificate: facet pieces whose inscribed ball (within the facet) is at most this are
+#: not examined.
+COVERAGE = 1e-7
+
+#: Coverage certificate: a region's vertex lies on a facet when it is this close to its hyperplane, and
+#: vertices are used only if all satisfy the region's half-spaces to this.
+VERTEX = 1e-9
+
+#: Coverage certificate: a region is relaxed by this when removed from a facet piece.
+COVER_SLACK = 1e-9
+
+#: Coverage certificate: a region's facet within this of the facet being covered (normal and offset,
+#: opposite orientation) is the same hyperplane: facets computed from different active sets agree only
+#: to rounding. It bounds the width of a hole the certificate can miss.
+COVER_OFFSET = 1e-7

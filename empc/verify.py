@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from . import tolerances as tol
 from .errors import EmpcError
@@ -193,13 +194,17 @@ def verify_controller(folder, samples=2000, seed=0, tolerance=tol.VERIFY, steps=
         status 0 where the QP is infeasible or not 0 where it is feasible), python_error, c_error,
         c_python_error, closed_loop_steps, closed_loop_outside (steps not compared: theta outside Theta_f),
         closed_loop_python_error, closed_loop_c_error, worst_error, tolerance, c_tolerance (for a float
-        C build at least :data:`FLOAT_TOLERANCE`), passed.
+        C build at least :data:`FLOAT_TOLERANCE`), coverage (the exact coverage check of the partition
+        solved afresh, :func:`empc.mpqp.coverage.certify_coverage`), manifest_coverage (what the
+        manifest records), passed (also requires the coverage certified).
     """
     from .codegen import spec_from_json
     from .output import read_manifest
     from .estimator import ReferenceController, kalman_filter
     from .formulation import build_mpqp
     from .model import plant_model
+    from .mpqp import solve_mpqp
+    from .mpqp.coverage import certify_coverage
     from .spec import spec_from_dict
 
     folder = Path(folder)
@@ -285,7 +290,13 @@ def verify_controller(folder, samples=2000, seed=0, tolerance=tol.VERIFY, steps=
     python_worst = max(report["python_error"], report["closed_loop_python_error"]) if "python" in laws else 0.0
     c_worst = max(report["c_error"], report["closed_loop_c_error"]) if "c" in laws else 0.0
     report["worst_error"] = max(python_worst, c_worst)
-    report["passed"] = bool(mismatches == 0 and python_worst <= tolerance and c_worst <= c_tolerance)
+
+    # 3. The partition's coverage of Theta_f, certified facet by facet.
+    with threadpool_limits(1, user_api="blas"):
+        coverage = certify_coverage(solve_mpqp(problem, max_regions=spec.explicit.max_regions))
+    report.update(coverage=coverage, manifest_coverage=manifest.get("coverage", "unchecked"))
+    report["passed"] = bool(mismatches == 0 and python_worst <= tolerance and c_worst <= c_tolerance
+                            and coverage["coverage"] == "certified")
     return report
 
 

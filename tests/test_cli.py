@@ -72,6 +72,7 @@ def test_compile_verify_info(tmp_path, spec_file, capsys):
     status, out, err = run(capsys, "verify", folder, "--samples", 300, "--steps", 60)
     assert status == 0, out + err
     assert "300 sampled theta" in out and "closed loop, 60 steps" in out
+    assert "coverage of Theta_f: certified" in out and "manifest: certified" in out
     assert "PASS" in out.splitlines()[-1]
     worst = float(out.splitlines()[-1].split("worst error ")[1].split()[0])
     assert worst <= 1e-6
@@ -81,6 +82,7 @@ def test_compile_verify_info(tmp_path, spec_file, capsys):
     m = json.loads((folder / "manifest.json").read_text())
     assert f"{m['regions']} regions, {m['laws']} distinct laws, tree depth {m['depth']}" in out
     assert "x.x1 [-2, 2]" in out and m["spec_sha256"] in out
+    assert m["coverage"] == "certified" and "coverage of Theta_f: certified" in out
 
 
 def test_compile_targets_and_float(tmp_path, spec_file, capsys):

@@ -14,12 +14,13 @@ import numpy as np
 import pytest
 
 import empc
-from empc.codegen import _double, _single, render, spec_from_json, spec_to_json
+from empc.codegen import _double, _single, coverage_entry, render, spec_from_json, spec_to_json
 from empc.output import OutputError, read_manifest, write_folder
 from empc.estimator import ReferenceController, kalman_filter
 from empc.formulation import build_mpqp
 from empc.model import plant_model
 from empc.mpqp import solve_mpqp, solve_qp
+from empc.mpqp.coverage import certify_coverage
 from empc.spec import load_spec, spec_from_dict
 from empc.tree import build_tree
 from empc.verify import CController, build_shared_library, import_generated
@@ -68,12 +69,14 @@ class Built:
                                spec.mpc.input_min, spec.mpc.input_max,
                                max_table_bytes=spec.codegen.max_table_bytes)
         self.kf = kalman_filter(spec)
+        self.coverage = coverage_entry(certify_coverage(self.partition))
         self.files = {}
         self.py = self.c = None
         self.load(folder, build_dir, real)
 
     def load(self, folder, build_dir, real):
-        self.files = render(self.spec, self.tree, self.kf, real=real, n_regions=len(self.partition))
+        self.files = render(self.spec, self.tree, self.kf, real=real, n_regions=len(self.partition),
+                            coverage=self.coverage)
         self.folder = write_folder(self.files, folder, self.spec.name)
         self.py = import_generated(self.folder / f"{self.spec.name}.py")
         self.c = c_controller(self.folder, build_dir)
@@ -334,6 +337,7 @@ def test_manifest(cartpole):
     assert m["name"] == "cartpole_2n" and m["empc_version"] == empc.__version__ and m["real"] == "double"
     assert [t["name"] for t in m["theta"]] == list(spec.theta_names)
     assert m["regions"] == len(cartpole.partition)
+    assert m["coverage"] == "certified"
     assert (m["laws"], m["depth"], m["nodes"]) == (tree.n_laws, tree.depth, tree.n_nodes)
     assert m["table_bytes"] == tree.table_bytes(real_size=8)
     assert m["worst_case_multiply_adds"] == tree.worst_case_multiply_adds()
