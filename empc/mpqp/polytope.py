@@ -6,18 +6,21 @@ The enumerator works in a parameter space scaled to [-1, 1]^n, so absolute toler
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 
 import daqp
 import highspy
 import numpy as np
+from scipy.optimize import nnls
 from scipy.spatial import HalfspaceIntersection, QhullError, cKDTree
 
 from .. import tolerances as tol
 
 _EQUALITY = 5          # DAQP's sense flag of an equality row
 _DAQP_FEASIBILITY = 1e-8   # largest row violation accepted from DAQP
+_INF = 1e30                # an infinite bound, for DAQP and HiGHS (which takes >= 1e20 as infinite)
 
 
 class LPCounter:
@@ -46,15 +49,20 @@ class LPCounter:
         if exact:
             return self._highs(c, A_ub, b_ub, A_eq, b_eq, upper)
         c = np.asarray(c, float)
-        rows, hi, lo, sense = [A_ub], [b_ub], [np.full(len(b_ub), -1e30)], [np.zeros(len(b_ub), np.int32)]
-        if A_eq is not None:
-            rows.append(A_eq), hi.append(b_eq), lo.append(b_eq), sense.append(np.full(len(b_eq), _EQUALITY, np.int32))
-        if upper is not None:
-            rows.append(np.eye(1, len(c), len(c) - 1)), hi.append([upper]), lo.append([-1e30])
-            sense.append(np.zeros(1, np.int32))
-        A = np.ascontiguousarray(np.vstack(rows), dtype=float)
-        hi, lo = np.concatenate(hi).astype(float), np.concatenate(lo).astype(float)
-        x, _, flag, info = daqp.solve(np.zeros((len(c), len(c))), c, A, hi, lo, np.concatenate(sense),
+        if A_eq is None and upper is None:
+            A, hi = np.ascontiguousarray(A_ub, dtype=float), np.asarray(b_ub, float)
+            lo, sense = self._free_rows(len(hi))
+        else:
+            rows, hi, lo, sense = [A_ub], [b_ub], [np.full(len(b_ub), -_INF)], [np.zeros(len(b_ub), np.int32)]
+            if A_eq is not None:
+                rows.append(A_eq), hi.append(b_eq), lo.append(b_eq)
+                sense.append(np.full(len(b_eq), _EQUALITY, np.int32))
+            if upper is not None:
+                rows.append(np.eye(1, len(c), len(c) - 1)), hi.append([upper]), lo.append([-_INF])
+                sense.append(np.zeros(1, np.int32))
+            A = np.ascontiguousarray(np.vstack(rows), dtype=float)
+            hi, lo, sense = np.concatenate(hi).astype(float), np.concatenate(lo).astype(float), np.concatenate(sense)
+        x, _, flag, info = daqp.solve(self._zero_hessian(len(c)), c, A, hi, lo, sense,
                                       primal_tol=tol.LP, eps_prox=1e-6)
         # DAQP may report an optimum that violates rows (seen at 1e-1 on ill-scaled Chebyshev LPs):
         # only a point that satisfies the rows is taken.
@@ -69,6 +77,17 @@ class LPCounter:
             return x
         # DAQP also reports thin but feasible sets (width ~1e-7) as infeasible: HiGHS decides.
         return self._highs(c, A_ub, b_ub, A_eq, b_eq, upper)
+
+    @staticmethod
+    @functools.cache
+    def _free_rows(m):
+        """Lower bounds and sense flags of m rows a'x <= b (shared: DAQP does not write them)."""
+        return np.full(m, -_INF), np.zeros(m, np.int32)
+
+    @staticmethod
+    @functools.cache
+    def _zero_hessian(n):
+        return np.zeros((n, n))
 
     def _highs(self, c, A_ub, b_ub, A_eq, b_eq, upper):
         """The LP with HiGHS's dual simplex (feasibility tolerances ``tol.LP``)."""
@@ -197,34 +216,45 @@ def minimal_form(lp: LPCounter, G, g, center):
     facet = np.zeros(m, dtype=bool)
     facet[first[alone]] = True
     keep = np.ones(m, dtype=bool)
+    G = np.ascontiguousarray(G, dtype=float)
+    bound = np.array(g, dtype=float)          # rows found redundant are switched off (infinite bound)
     for i in np.flatnonzero(~facet):
+        bound[i] = g[i] + 1.0                 # row i relaxed: max G_i x over the others, bounded
+        x, lam = lp.solve(-G[i], G, bound, duals=True)
         others = keep.copy()
         others[i] = False
-        A_ub = np.vstack([G[others], G[i]])
-        b_ub = np.concatenate([g[others], [g[i] + 1.0]])
-        x, lam = lp.solve(-G[i], A_ub, b_ub, duals=True)
-        if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(A_ub[:-1] @ x <= b_ub[:-1] + tol.LP):
+        if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(G[others] @ x <= g[others] + tol.LP):
+            bound[i] = g[i]
             continue                        # a feasible point beyond row i: certainly a facet
-        if x is not None and _dual_bound(A_ub[:-1], b_ub[:-1], G[i], lam[:-1]) <= g[i] + tol.REDUNDANCY:
-            keep[i] = False                 # G_i x <= g_i proved from the other rows
-            continue
-        x = lp.solve(-G[i], A_ub, b_ub, exact=True)        # DAQP's approximate optimum decides nothing
-        if x is None or G[i] @ x <= g[i] + tol.REDUNDANCY:
-            keep[i] = False
+        if x is None or _dual_bound(G[others], g[others], G[i], lam[others]) > g[i] + tol.REDUNDANCY:
+            x = lp.solve(-G[i], G, bound, exact=True)      # DAQP's approximate optimum decides nothing
+            if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY:
+                bound[i] = g[i]
+                continue
+        keep[i] = False                     # G_i x <= g_i proved from the other rows
+        bound[i] = _INF
     return np.flatnonzero(keep)
 
 
-def _dual_bound(A, b, a, lam, support=1e-10, residual=1e-12):
+def _dual_bound(A, b, a, lam, residual=1e-12):
     """An upper bound on a'x over {A x <= b} from LP multipliers: with a = A_S' y, y >= 0 on the rows
-    S where lam is positive (y refitted there by least squares), a'x = y'A_S x <= y'b_S (Farkas). The
-    refit's residual r adds |r| |x| <= |r| * 4 sqrt(n) (these sets lie in about twice the [-1, 1]
-    box); inf when the rows do not reproduce a to ``residual``."""
-    S = np.flatnonzero(lam > support)
+    S where lam is positive (y refitted there by NNLS: DAQP's multipliers are approximate),
+    a'x = y'A_S x <= y'b_S (Farkas). The refit's residual r adds |r| |x| <= |r| * 4 sqrt(n) (these
+    sets lie in about twice the [-1, 1] box); inf when the rows do not reproduce a to ``residual``."""
+    S = np.flatnonzero(lam > 0)
     if len(S) == 0:
         return np.inf
-    y, *_ = np.linalg.lstsq(A[S].T, a, rcond=None)
-    r = np.linalg.norm(A[S].T @ y - a)
-    if np.any(y < 0) or r > residual:
+    AS = A[S]
+    y, r = None, np.inf
+    if len(S) <= len(a):                   # the normal equations first: fast, and usually enough
+        try:
+            y = np.linalg.solve(AS @ AS.T, AS @ a)
+            r = np.linalg.norm(AS.T @ y - a)
+        except np.linalg.LinAlgError:
+            pass
+    if y is None or r > residual or np.any(y < 0):
+        y, r = nnls(AS.T, a)
+    if r > residual:
         return np.inf
     return float(y @ b[S] + 4.0 * np.sqrt(len(a)) * r)
 
