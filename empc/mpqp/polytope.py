@@ -199,7 +199,7 @@ def minimal_form(lp: LPCounter, G, g, center):
     Rays from the interior point ``center`` along each row's normal find most facets without an LP:
     the first hyperplane a ray meets, if it meets it alone, is a facet. Each remaining row costs one
     LP (DAQP): max G_i x over the other rows; a feasible point beyond g_i proves a facet, and
-    redundancy is concluded only from a proof, the multipliers' Farkas certificate (:func:`_dual_bound`)
+    redundancy is concluded only from a proof, the multipliers' Farkas certificate (:func:`_proves_bound`)
     or HiGHS's optimum, since DAQP's approximate optimum may fall short of the maximum.
     """
     m = len(G)
@@ -226,7 +226,7 @@ def minimal_form(lp: LPCounter, G, g, center):
         if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(G[others] @ x <= g[others] + tol.LP):
             bound[i] = g[i]
             continue                        # a feasible point beyond row i: certainly a facet
-        if x is None or _dual_bound(G[others], g[others], G[i], lam[others]) > g[i] + tol.REDUNDANCY:
+        if x is None or not _proves_bound(G[others], g[others], G[i], lam[others], g[i] + tol.REDUNDANCY):
             x = lp.solve(-G[i], G, bound, exact=True)      # DAQP's approximate optimum decides nothing
             if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY:
                 bound[i] = g[i]
@@ -236,27 +236,30 @@ def minimal_form(lp: LPCounter, G, g, center):
     return np.flatnonzero(keep)
 
 
-def _dual_bound(A, b, a, lam, residual=1e-12):
-    """An upper bound on a'x over {A x <= b} from LP multipliers: with a = A_S' y, y >= 0 on the rows
-    S where lam is positive (y refitted there by NNLS: DAQP's multipliers are approximate),
-    a'x = y'A_S x <= y'b_S (Farkas). The refit's residual r adds |r| |x| <= |r| * 4 sqrt(n) (these
-    sets lie in about twice the [-1, 1] box); inf when the rows do not reproduce a to ``residual``."""
+def _proves_bound(A, b, a, lam, limit, residual=1e-12):
+    """Whether LP multipliers prove a'x <= limit on {A x <= b} (Farkas): with y >= 0 on the rows S
+    where lam is positive and r = A_S' y - a, a'x = y'A_S x - r'x <= y'b_S + |r|_1 |x|_inf. These
+    sets lie within a few times the [-1, 1] box; |x|_inf <= 100 is taken for DAQP's own multipliers
+    (residual up to 1e-4), and the bound is decided with multipliers refitted on S (normal equations,
+    else NNLS) to ``residual`` when that does not settle it."""
     S = np.flatnonzero(lam > 0)
     if len(S) == 0:
-        return np.inf
+        return False
     AS = A[S]
+    r = np.abs(AS.T @ lam[S] - a).sum()
+    if r <= 1e-4 and lam[S] @ b[S] + 100.0 * r <= limit:
+        return True
     y, r = None, np.inf
     if len(S) <= len(a):                   # the normal equations first: fast, and usually enough
         try:
             y = np.linalg.solve(AS @ AS.T, AS @ a)
-            r = np.linalg.norm(AS.T @ y - a)
+            r = np.abs(AS.T @ y - a).sum()
         except np.linalg.LinAlgError:
             pass
     if y is None or r > residual or np.any(y < 0):
         y, r = nnls(AS.T, a)
-    if r > residual:
-        return np.inf
-    return float(y @ b[S] + 4.0 * np.sqrt(len(a)) * r)
+        r = np.abs(AS.T @ y - a).sum()
+    return bool(r <= residual and y @ b[S] + 100.0 * r <= limit)
 
 
 def vertices(lp, G, h, center, joggle=True):
