@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -178,6 +179,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("empc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:        # the reader of stdout went away (``| head``): stop without a traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":
