@@ -69,7 +69,7 @@ class LPCounter:
         x = np.asarray(x)
         if flag >= 1:
             Ax = A @ x
-            if max(np.max(Ax - hi), np.max(lo - Ax)) > _DAQP_FEASIBILITY:
+            if (Ax - hi).max() > _DAQP_FEASIBILITY or (A_eq is not None and (lo - Ax).max() > _DAQP_FEASIBILITY):
                 flag = 0
         if duals:
             return (x, np.asarray(info["lam"])[:len(b_ub)]) if flag >= 1 else (None, None)
