@@ -99,7 +99,7 @@ class _Enumerator:
         self.M, self.d, self.D = M / norms[:, None], d / norms, D / norms[:, None]
         self.M[theta_only] = 0.0
         self.m, self.n = len(d), n
-        self.usable = np.flatnonzero(~vacuous)
+        self.usable = ~vacuous
 
     # -- one active set -------------------------------------------------------------------------------
 
@@ -142,16 +142,18 @@ class _Enumerator:
         """Half-spaces of the region of ``key`` (unnormalised), the law, and an identically-zero
         multiplier's constraint index (weakly active everywhere) if there is one."""
         M, d, D, n = self.M, self.d, self.D, self.n
-        inactive = np.setdiff1d(self.usable, key)
+        usable = self.usable.copy()
+        usable[list(key)] = False
+        inactive = np.flatnonzero(usable)
         if len(key) > M.shape[1]:
             return None
         if key:
-            Q, R = qr(M[list(key)].T, mode="economic")
+            Q, R = qr(M[list(key)].T, mode="economic", check_finite=False)
             diag = np.abs(np.diag(R))
             if diag.min() <= tol.RANK * max(1.0, diag.max()):
                 return None
-            Y = solve_triangular(R, np.column_stack([d[list(key)], D[list(key)]]), trans="T")
-            lam = -solve_triangular(R, Y)                       # lambda = lam[:, 0] + lam[:, 1:] t
+            Y = solve_triangular(R, np.column_stack([d[list(key)], D[list(key)]]), trans="T", check_finite=False)
+            lam = -solve_triangular(R, Y, check_finite=False)                       # lambda = lam[:, 0] + lam[:, 1:] t
             V = Q @ Y                                           # v = V[:, 0] + V[:, 1:] t
             lam_norm = np.abs(lam).max(axis=1)
             weak = np.flatnonzero(lam_norm <= tol.ZERO_ROW)
@@ -166,7 +168,7 @@ class _Enumerator:
         kinds = np.concatenate([np.full(len(key), DUAL), np.full(len(inactive), PRIMAL),
                                 np.full(2 * n, BOX)])
         index = np.concatenate([np.array(key, dtype=int), inactive, np.arange(n), -1 - np.arange(n)])
-        LinvT_V = solve_triangular(self.L, V, lower=True, trans="T")  # z = L^{-T} v - H^{-1}(f + F t)
+        LinvT_V = solve_triangular(self.L, V, lower=True, trans="T", check_finite=False)  # z = L^{-T} v - H^{-1}(f + F t)
         Kz = LinvT_V[:, 1:] - self.Hinv_F
         kz = LinvT_V[:, 0] - self.Hinv_f
         return G, g, kinds, index, lam, Kz, kz, None
