@@ -189,10 +189,15 @@ def load_spec(path) -> Spec:
     SpecError
         When the file cannot be read, is not valid TOML, or breaks a rule of docs/spec.md.
     """
+    return spec_from_dict(read_toml(path), str(path))
+
+
+def read_toml(path) -> dict:
+    """The parsed content of a TOML file; any reading or parsing problem is a SpecError naming the file."""
     source = str(path)
     try:
         with open(path, "rb") as file:
-            data = tomllib.load(file)
+            return tomllib.load(file)
     except FileNotFoundError:
         raise SpecError("no such file", source) from None
     except OSError as exc:
@@ -203,7 +208,6 @@ def load_spec(path) -> Spec:
         raise SpecError(f"invalid TOML: {exc}", source) from None
     except RecursionError:
         raise SpecError("invalid TOML: arrays or tables nested too deeply", source) from None
-    return spec_from_dict(data, source)
 
 
 def spec_from_dict(data, source=None) -> Spec:

@@ -1,0 +1,640 @@
+"""Robust LMI MPC for Lipschitz plants (seed 001; derivations in docs/robust.md).
+
+Plant x+ = Ap x + Bp u + f(x), y = Cp x, with ||f(x)|| <= Lp ||x||, input bound ||u|| <= u_max and cost
+sum x'Qx + u'Ru. At every sample one SDP (cvxpy, clarabel) gives a controller and gamma, a bound on the
+cost to go; the recovered controller is then checked numerically (:class:`Certificate`).
+
+Three controllers, one closed-loop representation: u = Cc xc + Dc w, xc+ = Ac xc + Bc w, with the
+measurement w = Cm xp (state feedback: Cm = I, no controller state; MPDC: Cm = -Cp, w = e = r - y, r = 0).
+
+- ``state_feedback``: Kothare, Balakrishnan and Morari (1996) with the Lipschitz term by the S-procedure.
+- ``mpdc``: Theorem 2 with LMI 26 corrected, the ellipsoid condition (25) in a sound form.
+- ``mpdc_printed``: Theorem 2 read as printed for (25): V a free variable, the controller state carried.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from .spec import _REQUIRED, _Reader, _Table, read_toml
+
+CONTROLLERS = ("mpdc", "mpdc_printed", "state_feedback")
+
+#: Strictness of the LMIs written "> 0": Qt >= STRICT I (state feedback).
+STRICT = 1e-6
+
+#: (23) made strict in the form X - Y^-1 >= COUPLING I ([[Y, I], [I, X - COUPLING I]] >= 0): at the optimum
+#: X - Y^-1 tends to singular, and U, V of eq. 32 with it, which makes the recovered controller blow up.
+COUPLING = 1e-3
+
+#: Solver tolerances handed to clarabel (relative gap and feasibility).
+SOLVER_TOLERANCE = 1e-8
+
+#: Search interval of log(tau), the S-procedure multiplier of the robust certificate.
+LOG_TAU_RANGE = (-25.0, 25.0)
+
+#: Grid points per axis for the Lipschitz constant of f on a box.
+LIPSCHITZ_GRID = 21
+
+
+# --------------------------------------------------------------------------------------------------
+# Nonlinearities: a small built-in set, each f(0) = 0, scaled by c.
+
+def _paper(x):
+    """Seed 001, eq. 71: [0, x1, x2] / (2 + x3^2)."""
+    return np.array([0.0, x[0], x[1]]) / (2.0 + x[2] ** 2)
+
+
+def _paper_jacobian(x):
+    d = 2.0 + x[2] ** 2
+    return np.array([[0.0, 0.0, 0.0],
+                     [1.0 / d, 0.0, -2.0 * x[2] * x[0] / d ** 2],
+                     [0.0, 1.0 / d, -2.0 * x[2] * x[1] / d ** 2]])
+
+
+#: name -> (f, Jacobian, number of states it needs or None for any)
+NONLINEARITIES = {
+    "none": (np.zeros_like, lambda x: np.zeros((x.size, x.size)), None),
+    "paper": (_paper, _paper_jacobian, 3),
+    "tanh": (np.tanh, lambda x: np.diag(1.0 - np.tanh(x) ** 2), None),
+}
+
+
+@dataclass(frozen=True)
+class Nonlinearity:
+    """c * f(x) for one of :data:`NONLINEARITIES`."""
+
+    kind: str
+    scale: float
+
+    def __call__(self, x):
+        return self.scale * NONLINEARITIES[self.kind][0](np.asarray(x, dtype=float))
+
+    def jacobian(self, x):
+        return self.scale * NONLINEARITIES[self.kind][1](np.asarray(x, dtype=float))
+
+    @property
+    def is_zero(self) -> bool:
+        return self.kind == "none" or self.scale == 0.0
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The design data: plant matrices, the Lipschitz constant assumed, weights and input bound."""
+
+    Ap: np.ndarray
+    Bp: np.ndarray
+    Cp: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    u_max: float
+    Lp: float
+
+    @property
+    def n(self) -> int:
+        return self.Ap.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.Bp.shape[1]
+
+    @property
+    def q(self) -> int:
+        return self.Cp.shape[0]
+
+
+def _sqrt_psd(M):
+    """Symmetric square root of a positive semidefinite matrix."""
+    w, V = np.linalg.eigh(M)
+    return (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+
+
+def _sym(M):
+    return 0.5 * (M + M.T)
+
+
+# --------------------------------------------------------------------------------------------------
+# Certificates: what the theorems promise, checked with the recovered controller.
+
+@dataclass(frozen=True)
+class Certificate:
+    """Relative margins (>= 0 means the promise holds) of one sample's design.
+
+    lyapunov: the decrease inequality the design LMI encodes (MPDC: Theorem 1, eq. 13; state feedback: the
+    S-procedure at the LMI's multiplier); robust: the decrease for every f with ||f(x)|| <= Lp ||x||
+    (S-procedure, best multiplier); input: ||u|| <= u_max on the ellipsoid; ellipsoid: the current
+    closed-loop state lies in {xi : xi' P xi <= gamma}.
+    """
+
+    lyapunov: float
+    robust: float
+    input: float
+    ellipsoid: float
+
+    @property
+    def promised(self) -> float:
+        """The smallest margin of what the design LMI promises (lyapunov, input, ellipsoid)."""
+        return min(self.lyapunov, self.input, self.ellipsoid)
+
+
+def _decrease_matrix(Acl, Pn, Phin, Lp, tau, n):
+    """S-procedure matrix of (Acl xi + Ef p)'Pn(.) - xi'Pn xi + xi'Phin xi <= 0 for |p| <= Lp |xp|,
+    xp = the first n components of xi, p entering them (Ef = [I; 0]); tau = inf drops p (f = 0)."""
+    N = Acl.T @ Pn @ Acl - Pn + Phin
+    if math.isinf(tau):
+        return N
+    nxi = Acl.shape[0]
+    E = np.eye(nxi)[:n]
+    cross = Acl.T @ Pn @ E.T
+    return np.block([[N + tau * Lp ** 2 * E.T @ E, cross], [cross.T, E @ Pn @ E.T - tau * np.eye(n)]])
+
+
+def _relative_lmax(M, scale):
+    return float(np.linalg.eigvalsh(_sym(M))[-1]) / scale
+
+
+def robust_margin(Acl, Pn, Phin, Lp, n) -> float:
+    """-lambda_max of the S-procedure matrix at the best multiplier tau >= 0 (relative), or the nominal
+    decrease margin when Lp = 0. Non-negative: V decreases for every f with ||f(xp)|| <= Lp ||xp||."""
+    scale = np.linalg.norm(Pn, 2) + np.linalg.norm(Phin, 2)
+    if Lp == 0.0:
+        return -_relative_lmax(_decrease_matrix(Acl, Pn, Phin, Lp, math.inf, n), scale)
+    # lambda_max is convex in tau, hence unimodal in log tau.
+    result = scipy.optimize.minimize_scalar(
+        lambda t: _relative_lmax(_decrease_matrix(Acl, Pn, Phin, Lp, math.exp(t), n), scale),
+        bounds=LOG_TAU_RANGE, method="bounded", options={"xatol": 1e-6})
+    return -float(result.fun)
+
+
+# --------------------------------------------------------------------------------------------------
+# One sample's design.
+
+@dataclass
+class Design:
+    """A controller (Ac, Bc, Cc, Dc) on w = Cm xp, with the Lyapunov matrix of its closed loop.
+
+    Pn is P / gamma (the ellipsoid xi' Pn xi <= 1); Phi the stage cost on xi.
+    """
+
+    gamma: float
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Cc: np.ndarray
+    Dc: np.ndarray
+    Cm: np.ndarray
+    Pn: np.ndarray
+
+    def closed_loop(self, problem):
+        """(A of eq. 4 in the form [[Ap + Bp Dc Cm, Bp Cc], [Bc Cm, Ac]], the input gain on xi)."""
+        Ap, Bp = problem.Ap, problem.Bp
+        A = np.block([[Ap + Bp @ self.Dc @ self.Cm, Bp @ self.Cc], [self.Bc @ self.Cm, self.Ac]])
+        return A, np.hstack([self.Dc @ self.Cm, self.Cc])
+
+    def stage_cost(self, problem, Ku):
+        """Phi of eq. 11: diag(Q, 0) + Ku' R Ku."""
+        nc = self.Ac.shape[0]
+        Qxi = scipy.linalg.block_diag(problem.Q, np.zeros((nc, nc)))
+        return Qxi + Ku.T @ problem.R @ Ku
+
+    def input(self, xp, xc):
+        return self.Cc @ xc + self.Dc @ (self.Cm @ xp)
+
+    def next_state(self, xp, xc):
+        return self.Ac @ xc + self.Bc @ (self.Cm @ xp)
+
+    def certificate(self, problem, xi, tau) -> Certificate:
+        """Margins at the closed-loop state xi; tau is the multiplier the design's decrease LMI used
+        (None: Theorem 1's inequality (13), i.e. (A + Lp I)' P (A + Lp I) - P + Phi <= 0)."""
+        A, Ku = self.closed_loop(problem)
+        Phin = self.stage_cost(problem, Ku) / self.gamma
+        n, Lp = problem.n, problem.Lp
+        scale = np.linalg.norm(self.Pn, 2) + np.linalg.norm(Phin, 2)
+        if tau is None:
+            Ashift = A + Lp * np.eye(A.shape[0])
+            lyapunov = -_relative_lmax(Ashift.T @ self.Pn @ Ashift - self.Pn + Phin, scale)
+        else:
+            lyapunov = -_relative_lmax(_decrease_matrix(A, self.Pn, Phin, Lp, tau, n), scale)
+        umax2 = problem.u_max ** 2
+        input_margin = (umax2 - np.linalg.eigvalsh(_sym(Ku @ np.linalg.solve(self.Pn, Ku.T)))[-1]) / umax2
+        return Certificate(lyapunov=lyapunov, robust=robust_margin(A, self.Pn, Phin, Lp, n),
+                           input=float(input_margin), ellipsoid=float(1.0 - xi @ self.Pn @ xi))
+
+
+def _state_scale(xi):
+    """||xi||, or 1 at the origin. Scaling the state and u_max by 1/s scales gamma by s^-2 and P / gamma by
+    s^2 and leaves the controller as it is, so each LMI problem is solved for xi / ||xi|| and
+    u_max / ||xi||, which keeps its data well scaled as the state converges."""
+    s = float(np.linalg.norm(xi))
+    return s if s > 0 else 1.0
+
+
+class _SDP:
+    """A cvxpy problem built once with the state as a Parameter, solved each sample with clarabel."""
+
+    def __init__(self, objective, constraints, variables):
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+        self.variables = variables
+
+    def solve(self):
+        """(status, message, values or None, wall-clock ms)."""
+        start = time.perf_counter()
+        try:
+            self.problem.solve(solver=cp.CLARABEL, tol_gap_rel=SOLVER_TOLERANCE, tol_feas=SOLVER_TOLERANCE,
+                               tol_gap_abs=SOLVER_TOLERANCE)
+            status = self.problem.status
+        except cp.error.SolverError as exc:
+            status = f"solver error ({exc})"
+        ms = 1000.0 * (time.perf_counter() - start)
+        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return "ok", status, {k: np.atleast_1d(v.value) for k, v in self.variables.items()}, ms
+        return "infeasible", f"the LMI problem is {status}", None, ms
+
+
+def _psd(M):
+    return _sym_expr(M) >> 0
+
+
+def _sym_expr(M):
+    return 0.5 * (M + M.T)
+
+
+class StateFeedback:
+    """KBM 1996 with the Lipschitz term: u = F x, F = Yf Qt^-1, P = gamma Qt^-1.
+
+    Decrease for all ||p|| <= Lp ||x|| (S-procedure, multiplier tau = 1/lambda, derivation in
+    docs/robust.md); the ellipsoid [1 x'; x Qt] >= 0; the input [u_max^2 I, Yf; Yf', Qt] >= 0.
+    """
+
+    name = "state_feedback"
+
+    def __init__(self, problem: Problem):
+        self.problem = p = problem
+        n, m = p.n, p.m
+        Qt, Yf, gamma = cp.Variable((n, n), symmetric=True), cp.Variable((m, n)), cp.Variable()
+        self.x, self.u_max2 = cp.Parameter((n, 1)), cp.Parameter(nonneg=True)
+        I, Qh, Rh = np.eye(n), _sqrt_psd(p.Q), _sqrt_psd(p.R)
+        Z = np.zeros
+        AQ = p.Ap @ Qt + p.Bp @ Yf
+        variables = {"Qt": Qt, "Yf": Yf, "gamma": gamma}
+        if p.Lp > 0:
+            lam = cp.Variable()
+            variables["lam"] = lam
+            decrease = cp.bmat([
+                [Qt - lam * I, AQ, Z((n, n)), Z((n, n)), Z((n, m))],
+                [AQ.T, Qt, p.Lp * Qt, Qt @ Qh, Yf.T @ Rh],
+                [Z((n, n)), p.Lp * Qt, lam * I, Z((n, n)), Z((n, m))],
+                [Z((n, n)), Qh @ Qt, Z((n, n)), gamma * I, Z((n, m))],
+                [Z((m, n)), Rh @ Yf, Z((m, n)), Z((m, n)), gamma * np.eye(m)]])
+        else:
+            decrease = cp.bmat([
+                [Qt, AQ, Z((n, n)), Z((n, m))],
+                [AQ.T, Qt, Qt @ Qh, Yf.T @ Rh],
+                [Z((n, n)), Qh @ Qt, gamma * I, Z((n, m))],
+                [Z((m, n)), Rh @ Yf, Z((m, n)), gamma * np.eye(m)]])
+        constraints = [
+            _psd(cp.bmat([[np.ones((1, 1)), self.x.T], [self.x, Qt]])),
+            _psd(decrease),
+            _psd(cp.bmat([[self.u_max2 * np.eye(m), Yf], [Yf.T, Qt]])),
+            Qt >> STRICT * I,
+        ]
+        self.sdp = _SDP(gamma, constraints, variables)
+
+    def design(self, xp, xc, first):
+        """(status, message, Design or None, multiplier tau of the decrease LMI, ms)."""
+        s = _state_scale(xp)
+        self.x.value, self.u_max2.value = (xp / s).reshape(-1, 1), (self.problem.u_max / s) ** 2
+        status, message, v, ms = self.sdp.solve()
+        if v is None:
+            return status, message, None, None, ms
+        p = self.problem
+        F = np.linalg.solve(v["Qt"], v["Yf"].T).T
+        d = Design(gamma=s ** 2 * float(v["gamma"][0]), Ac=np.zeros((0, 0)), Bc=np.zeros((0, p.n)),
+                   Cc=np.zeros((p.m, 0)), Dc=F, Cm=np.eye(p.n), Pn=_sym(np.linalg.inv(v["Qt"])) / s ** 2)
+        tau = 1.0 / float(v["lam"][0]) if p.Lp > 0 else math.inf
+        return status, message, d, tau, ms
+
+    def reset(self, design, xp, xc):
+        return xc
+
+
+class MPDC:
+    """Theorem 2 of seed 001: the dynamic controller from X, Y, K, L, M, N (LMIs 23, 24, 26, 25).
+
+    LMI 26 as derived in eqs. 42-52 (blocks corrected, docs/robust.md): with
+    A_ = [[Ap Y + Bp M, Ap - Bp N Cp], [K, X Ap - L Cp]] (eq. 51) and S = [[Y, I], [I, X]],
+    [[(1 - Lp^2) S - Lp (A_ + A_'), A_', Z'], [A_, S, 0], [Z, 0, gamma I]] >= 0,
+    Z = [[Q^1/2 Y, Q^1/2], [R^1/2 M, -R^1/2 N Cp]] (eq. 68).
+
+    printed=False (``mpdc``): (25) is the exact condition xi' P xi <= gamma on the true P: at k = 0, with
+    xc(0) = 0, it is xp' X xp <= 1; afterwards the controller state is set to the minimiser of xi' P xi
+    over xc, for which xi' P xi = gamma xp' Y^-1 xp, i.e. [[1, xp'], [xp, Y]] >= 0.
+    printed=True (``mpdc_printed``): (25) with V a free symmetric variable and the carried xc.
+    """
+
+    def __init__(self, problem: Problem, printed: bool):
+        self.problem = p = problem
+        self.printed = printed
+        self.name = "mpdc_printed" if printed else "mpdc"
+        n, m, q, Lp = p.n, p.m, p.q, p.Lp
+        X, Y = cp.Variable((n, n), symmetric=True), cp.Variable((n, n), symmetric=True)
+        K, L, M, N = cp.Variable((n, n)), cp.Variable((n, q)), cp.Variable((m, n)), cp.Variable((m, q))
+        gamma = cp.Variable()
+        self.u_max2 = cp.Parameter(nonneg=True)
+        I, Z = np.eye(n), np.zeros
+        Qh, Rh = _sqrt_psd(p.Q), _sqrt_psd(p.R)
+        Ap, Bp, Cp = p.Ap, p.Bp, p.Cp
+        A_ = cp.bmat([[Ap @ Y + Bp @ M, Ap - Bp @ N @ Cp], [K, X @ Ap - L @ Cp]])     # eq. 51
+        S = cp.bmat([[Y, I], [I, X]])
+        Zc = cp.bmat([[Qh @ Y, Qh], [Rh @ M, -Rh @ N @ Cp]])
+        lmi26 = cp.bmat([[(1 - Lp ** 2) * S - Lp * (A_ + A_.T), A_.T, Zc.T],
+                         [A_, S, Z((2 * n, n + m))],
+                         [Zc, Z((n + m, 2 * n)), gamma * np.eye(n + m)]])
+        lmi24 = cp.bmat([[S, cp.bmat([[M.T], [-(N @ Cp).T]])],
+                         [cp.bmat([[M, -N @ Cp]]), self.u_max2 * np.eye(m)]])
+        common = [_psd(cp.bmat([[Y, I], [I, X - COUPLING * I]])), _psd(lmi24), _psd(lmi26)]   # 23, 24, 26
+        variables = {"X": X, "Y": Y, "K": K, "L": L, "M": M, "N": N, "gamma": gamma}
+        self.xp = cp.Parameter((n, 1))
+        one = np.ones((1, 1))
+        if printed:
+            V = cp.Variable((n, n), symmetric=True)
+            self.xc = cp.Parameter((n, 1))
+            lmi25 = cp.bmat([[Y, V, self.xp], [V, Y, self.xc], [self.xp.T, self.xc.T, one]])
+            self.sdps = {True: _SDP(gamma, common + [_psd(lmi25)], variables)}
+            self.sdps[False] = self.sdps[True]
+        else:
+            self.xpxp = cp.Parameter((n, n), PSD=True)
+            self.sdps = {True: _SDP(gamma, common + [cp.trace(X @ self.xpxp) <= 1], variables),
+                         False: _SDP(gamma, common + [_psd(cp.bmat([[one, self.xp.T], [self.xp, Y]]))],
+                                     variables)}
+
+    def design(self, xp, xc, first):
+        """(status, message, Design or None, None (Theorem 1's inequality), ms)."""
+        s = _state_scale(np.concatenate([xp, xc]) if self.printed else xp)
+        self.xp.value, self.u_max2.value = (xp / s).reshape(-1, 1), (self.problem.u_max / s) ** 2
+        if self.printed:
+            self.xc.value = (xc / s).reshape(-1, 1)
+        elif first:
+            if np.any(xc != 0):
+                raise ValueError("mpdc starts from xc(0) = 0")
+            self.xpxp.value = np.outer(xp, xp) / s ** 2
+        status, message, v, ms = self.sdps[first].solve()
+        if v is None:
+            return status, message, None, None, ms
+        d = self._recover(v)
+        d.gamma *= s ** 2
+        d.Pn /= s ** 2
+        return status, message, d, None, ms
+
+    def _recover(self, v) -> Design:
+        """Controller from eqs. 45 / 28-31 with U, V of eq. 32 (U V = I - X Y); P / gamma = Pi2 Pi1^-1."""
+        p = self.problem
+        n, m, q = p.n, p.m, p.q
+        X, Y, K, L, M, N = (v[k].reshape(s) for k, s in
+                            (("X", (n, n)), ("Y", (n, n)), ("K", (n, n)), ("L", (n, q)), ("M", (m, n)),
+                             ("N", (m, q))))
+        I = np.eye(n)
+        # Eq. 32: the eigenvalues of I - X^-1 Y^-1 = I - (Y X)^-1 lie in (0, 1) when X > Y^-1: real root.
+        S = np.real(scipy.linalg.sqrtm(I - np.linalg.solve(Y @ X, I)))
+        U, V = X @ S, -S @ Y
+        left = np.block([[U, X @ p.Bp], [np.zeros((m, n)), np.eye(m)]])
+        right = np.block([[V, np.zeros((n, q))], [-p.Cp @ Y, np.eye(q)]])
+        middle = np.block([[K - X @ p.Ap @ Y, L], [M, N]])
+        Theta = np.linalg.solve(left, np.linalg.solve(right.T, middle.T).T)             # eq. 45
+        Ac, Bc, Cc, Dc = Theta[:n, :n], Theta[:n, n:], Theta[n:, :n], Theta[n:, n:]
+        Pi1 = np.block([[Y, I], [V, np.zeros((n, n))]])
+        Pi2 = np.block([[I, X], [np.zeros((n, n)), U.T]])
+        Pn = _sym(np.linalg.solve(Pi1.T, Pi2.T).T)
+        # Controller (3) acts on e = r - y = -Cp xp: w = Cm xp with Cm = -Cp, xc+ = Ac xc + Bc e.
+        return Design(gamma=float(v["gamma"][0]), Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, Cm=-p.Cp, Pn=Pn)
+
+    def reset(self, design, xp, xc):
+        """``mpdc``: the controller state minimising xi' P xi (the realisation is free at each sample)."""
+        if self.printed:
+            return xc
+        n = self.problem.n
+        return -np.linalg.solve(design.Pn[n:, n:], design.Pn[n:, :n] @ xp)
+
+
+def make_controller(name, problem):
+    if name == "state_feedback":
+        return StateFeedback(problem)
+    if name in ("mpdc", "mpdc_printed"):
+        return MPDC(problem, printed=name == "mpdc_printed")
+    raise ValueError(f"unknown controller '{name}' (one of {', '.join(CONTROLLERS)})")
+
+
+# --------------------------------------------------------------------------------------------------
+# Closed loop.
+
+@dataclass
+class Run:
+    """A closed-loop run of one controller; per sample k: state, input, gamma, certificate, solve time."""
+
+    controller: str
+    status: str                         # "ok" | "infeasible" (at k = 0: no controller at all)
+    message: str
+    x: np.ndarray                       # (steps + 1, n) plant states
+    u: np.ndarray                       # (steps, m)
+    gamma: np.ndarray                   # (steps,) gamma(k); nan where the LMI was infeasible
+    solve_ms: np.ndarray                # (steps,)
+    J0: float | None = None             # eq. 73 over the simulated samples; None without a controller
+    certificates: list = field(default_factory=list)     # Certificate or None (previous design held)
+    held: int = 0                       # samples at which the LMI was infeasible and the design was held
+
+    def summary(self) -> dict:
+        ok = self.status == "ok"
+        return {"status": self.status,
+                "gamma0": float(self.gamma[0]) if ok else None,
+                "J0": self.J0,
+                "max_abs_u": float(np.abs(self.u).max()) if ok and self.u.size else None,
+                "median_solve_ms": float(np.median(self.solve_ms)) if self.solve_ms.size else None}
+
+
+def simulate(name, problem, f: Nonlinearity, x0, steps) -> Run:
+    """Receding-horizon closed loop on the plant with c f: one SDP per sample, input not clipped.
+
+    When the LMI problem is infeasible at k >= 1, the previous design is held (counted in ``held``); at
+    k = 0 the run ends with status "infeasible".
+    """
+    p = problem
+    controller = make_controller(name, p)
+    xp, xc = np.asarray(x0, dtype=float), None
+    xs, us, gammas, times, certificates = [xp], [], [], [], []
+    design, tau, held, cost = None, None, 0, 0.0
+    for k in range(steps):
+        if xc is None:
+            xc = np.zeros(0 if name == "state_feedback" else p.n)
+        status, message, new, new_tau, ms = controller.design(xp, xc, first=k == 0)
+        times.append(ms)
+        if new is None:
+            if design is None:
+                return Run(name, "infeasible", f"sample 0: {message}", np.array(xs), np.zeros((0, p.m)),
+                           np.array([math.nan]), np.array(times))
+            held += 1
+            gammas.append(math.nan)
+            certificates.append(None)
+        else:
+            design, tau = new, new_tau
+            xc = controller.reset(design, xp, xc)
+            gammas.append(design.gamma)
+            certificates.append(design.certificate(p, np.concatenate([xp, xc]), tau))
+        u = design.input(xp, xc)
+        cost += float(xp @ p.Q @ xp + u @ p.R @ u)
+        xc = design.next_state(xp, xc)
+        xp = p.Ap @ xp + p.Bp @ u + f(xp)
+        xs.append(xp)
+        us.append(u)
+    message = "ok" if not held else f"ok; the LMI was infeasible at {held} samples, the design was held"
+    return Run(name, "ok", message, np.array(xs), np.array(us), np.array(gammas), np.array(times), cost,
+               certificates, held)
+
+
+# --------------------------------------------------------------------------------------------------
+# Lower bound on J0 and the Lipschitz constant of f on the visited region.
+
+@dataclass(frozen=True)
+class LowerBound:
+    """min over u_0..u_{N-1} of sum_{k<N} x_k'Q x_k + u_k'R u_k on the plant with c f from x(0).
+
+    Every controller with ||u|| <= u_max has J0 (N samples or infinitely many) >= the global minimum.
+    ``certified``: the value is that global minimum (convex QP, f = 0); otherwise it is the best local
+    optimum of ``starts`` L-BFGS-B runs (|u_j| <= u_max, a box containing the ball), an upper estimate of
+    the global minimum.
+    """
+
+    value: float
+    horizon: int
+    certified: bool
+    starts: int
+    u: np.ndarray
+
+
+def _cost_and_gradient(u_flat, problem, f, x0, N):
+    """Single shooting: the N-sample cost and its gradient by the adjoint recursion."""
+    p = problem
+    u = u_flat.reshape(N, p.m)
+    xs = [np.asarray(x0, dtype=float)]
+    for k in range(N - 1):
+        xs.append(p.Ap @ xs[k] + p.Bp @ u[k] + f(xs[k]))
+    cost = sum(float(x @ p.Q @ x) for x in xs) + float(np.einsum("ki,ij,kj->", u, p.R, u))
+    grad = np.zeros_like(u)
+    lam = np.zeros(p.n)                 # d cost / d x_{k+1}
+    for k in range(N - 1, -1, -1):
+        grad[k] = 2.0 * p.R @ u[k] + p.Bp.T @ lam
+        lam = 2.0 * p.Q @ xs[k] + (p.Ap + f.jacobian(xs[k])).T @ lam
+    return cost, grad.ravel()
+
+
+def lower_bound(problem, f: Nonlinearity, x0, horizon, warm_starts=()) -> LowerBound:
+    """:class:`LowerBound` of the N = ``horizon`` sample cost; warm starts are input sequences (N, m)."""
+    p, N = problem, horizon
+    x0 = np.asarray(x0, dtype=float)
+    u = cp.Variable((N, p.m))
+    x = [x0]
+    for k in range(N - 1):
+        x.append(p.Ap @ x[k] + p.Bp @ u[k])
+    qp = cp.Problem(cp.Minimize(sum(cp.quad_form(xk, p.Q) for xk in x[1:]) + float(x0 @ p.Q @ x0)
+                                + sum(cp.quad_form(u[k], p.R) for k in range(N))),
+                    [cp.norm(u[k], 2) <= p.u_max for k in range(N)])
+    qp.solve(solver=cp.CLARABEL)
+    if f.is_zero:
+        return LowerBound(float(qp.value), N, True, 1, u.value)
+    starts = [u.value, np.zeros((N, p.m)), np.full((N, p.m), p.u_max), np.full((N, p.m), -p.u_max)]
+    starts += [np.asarray(w, dtype=float)[:N] for w in warm_starts if len(w) >= N]
+    best = None
+    for start in starts:
+        r = scipy.optimize.minimize(_cost_and_gradient, np.clip(start, -p.u_max, p.u_max).ravel(),
+                                    args=(p, f, x0, N), jac=True, method="L-BFGS-B",
+                                    bounds=[(-p.u_max, p.u_max)] * (N * p.m),
+                                    options={"maxiter": 2000, "ftol": 1e-13, "gtol": 1e-9})
+        if best is None or r.fun < best.fun:
+            best = r
+    return LowerBound(float(best.fun), N, False, len(starts), best.x.reshape(N, p.m))
+
+
+def lipschitz_on_box(f: Nonlinearity, lo, hi) -> float:
+    """max ||J_f(x)||_2 over a grid of the box [lo, hi] (convex: a Lipschitz constant of f there, up
+    to the grid); LIPSCHITZ_GRID points per axis, fewer in high dimension."""
+    n = len(lo)
+    points = max(2, min(LIPSCHITZ_GRID, int(round(2e4 ** (1.0 / n)))))
+    axes = [np.linspace(a, b, points) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n)
+    return max(float(np.linalg.norm(f.jacobian(x), 2)) for x in grid)
+
+
+# --------------------------------------------------------------------------------------------------
+# Spec: a TOML file naming the plant, the nonlinearity, the design and the run (docs/robust.md).
+
+@dataclass(frozen=True)
+class RobustSpec:
+    name: str
+    problem: Problem
+    nonlinearity: Nonlinearity
+    x0: np.ndarray
+    steps: int
+    source: str | None
+
+
+def load_robust_spec(path) -> RobustSpec:
+    """Read and validate a robust-MPC spec; every problem is one SpecError naming file and key."""
+    source = str(path)
+    r = _Reader(source)
+    top = _Table(r, read_toml(path), "", ("name", "plant", "design", "simulation"))
+    name = top.read("name", _REQUIRED, r.identifier)
+    plant = top.table("plant", ("A", "B", "C", "nonlinearity", "scale"), required=True)
+    Ap = plant.read("A", _REQUIRED, r.matrix)
+    n = Ap.shape[0]
+    if Ap.shape[1] != n:
+        r.fail(plant.key("A"), f"must be square (nx x nx), got {n} x {Ap.shape[1]}")
+    Bp = plant.read("B", _REQUIRED, r.matrix, rows=n, why="nx, from A")
+    Cp = plant.read("C", _REQUIRED, r.matrix, cols=n, why="nx, from A")
+    kind = plant.read("nonlinearity", "none", r.string, choices=tuple(NONLINEARITIES))
+    if NONLINEARITIES[kind][2] not in (None, n):
+        r.fail(plant.key("nonlinearity"), f"'{kind}' needs {NONLINEARITIES[kind][2]} states, the plant has {n}")
+    scale = plant.read("scale", 1.0, r.number, at_least=0.0)
+    design = top.table("design", ("lipschitz", "Q", "R", "u_max"), required=True)
+    Lp = design.read("lipschitz", _REQUIRED, r.number, at_least=0.0)
+    if Lp >= 1.0:
+        r.fail(design.key("lipschitz"), f"must be < 1 (eq. 26 has 1 - Lp^2 on its diagonal), got {Lp!r}")
+    Q = design.read("Q", 1.0, r.covariance, n=n, definite=False, why="nx")
+    R = design.read("R", 1.0, r.covariance, n=Bp.shape[1], definite=True, why="nu, from B")
+    u_max = design.read("u_max", _REQUIRED, r.number, above=0.0)
+    sim = top.table("simulation", ("x0", "steps"), required=True)
+    x0 = np.array([r.number(v, sim.key("x0"), where=f"entry {i + 1}: ")
+                   for i, v in enumerate(sim.read("x0", _REQUIRED, r.array, length=n, why="nx"))])
+    steps = sim.read("steps", 60, r.integer, at_least=1)
+    return RobustSpec(name=name, problem=Problem(Ap=Ap, Bp=Bp, Cp=Cp, Q=Q, R=R, u_max=u_max, Lp=Lp),
+                      nonlinearity=Nonlinearity(kind, scale), x0=x0, steps=steps, source=source)
+
+
+@dataclass
+class Study:
+    """The three controllers' runs, the lower bound and the Lipschitz constant on the visited box."""
+
+    spec: RobustSpec
+    runs: dict
+    bound: LowerBound
+    lipschitz: float
+    box: tuple
+
+    def to_json(self) -> dict:
+        return {"lower_bound": self.bound.value,
+                "controllers": {name: run.summary() for name, run in self.runs.items()}}
+
+
+def run_study(spec: RobustSpec, controllers=CONTROLLERS) -> Study:
+    """Each controller in closed loop, then the lower bound (warm-started from their inputs)."""
+    p = spec.problem
+    runs = {name: simulate(name, p, spec.nonlinearity, spec.x0, spec.steps) for name in controllers}
+    ok = [run for run in runs.values() if run.status == "ok"]
+    bound = lower_bound(p, spec.nonlinearity, spec.x0, spec.steps, [run.u for run in ok])
+    visited = np.vstack([spec.x0[None, :]] + [run.x for run in ok])
+    lo, hi = visited.min(axis=0), visited.max(axis=0)
+    return Study(spec, runs, bound, lipschitz_on_box(spec.nonlinearity, lo, hi), (lo, hi))
