@@ -7,6 +7,7 @@ import sys
 
 
 from . import tolerances as tol
+from .cli_robust import add_robust_commands
 from .cli_simulate import add_simulate_commands
 from .errors import EmpcError
 
@@ -155,6 +156,7 @@ def main(argv=None) -> int:
     info.set_defaults(run=_info)
 
     add_simulate_commands(sub)
+    add_robust_commands(sub)
     args = parser.parse_args(argv)
     try:
         return args.run(args)

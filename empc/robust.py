@@ -37,8 +37,12 @@ COUPLING = 1e-3
 #: Solver tolerances handed to clarabel (relative gap and feasibility).
 SOLVER_TOLERANCE = 1e-8
 
-#: Search interval of log(tau), the S-procedure multiplier of the robust certificate.
-LOG_TAU_RANGE = (-25.0, 25.0)
+#: Search interval of log(tau / ||P||), the S-procedure multiplier of the robust certificate.
+LOG_TAU_RANGE = (-20.0, 20.0)
+
+#: u_max / ||xi|| is capped at this in the scaled LMI problems (a tighter input bound, still sound), which
+#: keeps their data well scaled near the origin, where the input bound is far from active.
+INPUT_SCALE_CAP = 1e2
 
 #: Grid points per axis for the Lipschitz constant of f on a box.
 LIPSCHITZ_GRID = 21
@@ -167,8 +171,9 @@ def robust_margin(Acl, Pn, Phin, Lp, n) -> float:
     if Lp == 0.0:
         return -_relative_lmax(_decrease_matrix(Acl, Pn, Phin, Lp, math.inf, n), scale)
     # lambda_max is convex in tau, hence unimodal in log tau.
+    unit = np.linalg.norm(Pn, 2)
     result = scipy.optimize.minimize_scalar(
-        lambda t: _relative_lmax(_decrease_matrix(Acl, Pn, Phin, Lp, math.exp(t), n), scale),
+        lambda t: _relative_lmax(_decrease_matrix(Acl, Pn, Phin, Lp, unit * math.exp(t), n), scale),
         bounds=LOG_TAU_RANGE, method="bounded", options={"xatol": 1e-6})
     return -float(result.fun)
 
@@ -233,6 +238,11 @@ def _state_scale(xi):
     u_max / ||xi||, which keeps its data well scaled as the state converges."""
     s = float(np.linalg.norm(xi))
     return s if s > 0 else 1.0
+
+
+def _scaled_input_bound(problem, s):
+    """(u_max / s)^2, capped at INPUT_SCALE_CAP^2."""
+    return min(problem.u_max / s, INPUT_SCALE_CAP) ** 2
 
 
 class _SDP:
@@ -309,7 +319,7 @@ class StateFeedback:
     def design(self, xp, xc, first):
         """(status, message, Design or None, multiplier tau of the decrease LMI, ms)."""
         s = _state_scale(xp)
-        self.x.value, self.u_max2.value = (xp / s).reshape(-1, 1), (self.problem.u_max / s) ** 2
+        self.x.value, self.u_max2.value = (xp / s).reshape(-1, 1), _scaled_input_bound(self.problem, s)
         status, message, v, ms = self.sdp.solve()
         if v is None:
             return status, message, None, None, ms
@@ -317,7 +327,7 @@ class StateFeedback:
         F = np.linalg.solve(v["Qt"], v["Yf"].T).T
         d = Design(gamma=s ** 2 * float(v["gamma"][0]), Ac=np.zeros((0, 0)), Bc=np.zeros((0, p.n)),
                    Cc=np.zeros((p.m, 0)), Dc=F, Cm=np.eye(p.n), Pn=_sym(np.linalg.inv(v["Qt"])) / s ** 2)
-        tau = 1.0 / float(v["lam"][0]) if p.Lp > 0 else math.inf
+        tau = 1.0 / (s ** 2 * float(v["lam"][0])) if p.Lp > 0 else math.inf
         return status, message, d, tau, ms
 
     def reset(self, design, xp, xc):
@@ -377,7 +387,7 @@ class MPDC:
     def design(self, xp, xc, first):
         """(status, message, Design or None, None (Theorem 1's inequality), ms)."""
         s = _state_scale(np.concatenate([xp, xc]) if self.printed else xp)
-        self.xp.value, self.u_max2.value = (xp / s).reshape(-1, 1), (self.problem.u_max / s) ** 2
+        self.xp.value, self.u_max2.value = (xp / s).reshape(-1, 1), _scaled_input_bound(self.problem, s)
         if self.printed:
             self.xc.value = (xc / s).reshape(-1, 1)
         elif first:
@@ -446,6 +456,7 @@ class Run:
     solve_ms: np.ndarray                # (steps,)
     J0: float | None = None             # eq. 73 over the simulated samples; None without a controller
     certificates: list = field(default_factory=list)     # Certificate or None (previous design held)
+    realised: np.ndarray = field(default_factory=lambda: np.zeros(0))    # (steps,) see simulate()
     held: int = 0                       # samples at which the LMI was infeasible and the design was held
 
     def summary(self) -> dict:
@@ -461,12 +472,13 @@ def simulate(name, problem, f: Nonlinearity, x0, steps) -> Run:
     """Receding-horizon closed loop on the plant with c f: one SDP per sample, input not clipped.
 
     When the LMI problem is infeasible at k >= 1, the previous design is held (counted in ``held``); at
-    k = 0 the run ends with status "infeasible".
+    k = 0 the run ends with status "infeasible". ``realised[k]`` is the decrease the design promises, on
+    the actual step: -(V(xi+) - V(xi) + x'Qx + u'Ru) / V(xi), V = xi' P xi, >= 0 when it holds.
     """
     p = problem
     controller = make_controller(name, p)
     xp, xc = np.asarray(x0, dtype=float), None
-    xs, us, gammas, times, certificates = [xp], [], [], [], []
+    xs, us, gammas, times, certificates, realised = [xp], [], [], [], [], []
     design, tau, held, cost = None, None, 0, 0.0
     for k in range(steps):
         if xc is None:
@@ -486,14 +498,19 @@ def simulate(name, problem, f: Nonlinearity, x0, steps) -> Run:
             gammas.append(design.gamma)
             certificates.append(design.certificate(p, np.concatenate([xp, xc]), tau))
         u = design.input(xp, xc)
-        cost += float(xp @ p.Q @ xp + u @ p.R @ u)
+        stage = float(xp @ p.Q @ xp + u @ p.R @ u)
+        cost += stage
+        xi = np.concatenate([xp, xc])
         xc = design.next_state(xp, xc)
         xp = p.Ap @ xp + p.Bp @ u + f(xp)
+        xi_next = np.concatenate([xp, xc])
+        V, V_next = design.gamma * (xi @ design.Pn @ xi), design.gamma * (xi_next @ design.Pn @ xi_next)
+        realised.append(-(V_next - V + stage) / V if V > 0 else 0.0)
         xs.append(xp)
         us.append(u)
     message = "ok" if not held else f"ok; the LMI was infeasible at {held} samples, the design was held"
     return Run(name, "ok", message, np.array(xs), np.array(us), np.array(gammas), np.array(times), cost,
-               certificates, held)
+               certificates, np.array(realised), held)
 
 
 # --------------------------------------------------------------------------------------------------
