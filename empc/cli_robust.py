@@ -56,7 +56,9 @@ def _write(path, data):
 
 
 def _number(value, fmt):
-    return "—" if value is None else format(value, fmt)
+    """``value`` formatted, or a dash as wide as the format's width."""
+    width = int(fmt.split(".")[0] or 0)
+    return f"{'—':>{width}}" if value is None else format(value, fmt)
 
 
 def format_study(study) -> str:
@@ -65,10 +67,13 @@ def format_study(study) -> str:
     f = spec.nonlinearity
     lines = [f"{spec.name}: {spec.steps} samples from x(0) = {np.array2string(spec.x0, separator=', ')}, "
              f"||u|| <= {p.u_max:g}, f = {f.scale:g} * {f.kind}, design Lp = {p.Lp:g}"]
-    kind = ("global optimum, convex QP" if b.certified else
-            f"best local optimum of {b.starts} L-BFGS-B starts, not certified global")
+    how = ("the optimum, convex QP" if b.local is None else
+           f"QP relaxation on interval enclosures of the reachable states, first {b.certified_samples} samples")
     lines.append(f"lower bound on J0 of any controller with ||u|| <= {p.u_max:g}: {b.value:.4f} "
-                 f"(the {b.horizon}-sample cost; {kind})")
+                 f"(certified bound on the optimal {b.horizon}-sample cost J_N: {how})")
+    if b.local is not None:
+        lines.append(f"  best local optimum of J_N ({b.starts} L-BFGS-B starts): {b.local:.4f}, "
+                     f"so J_N lies in [{b.value:.4f}, {b.local:.4f}]")
     lo, hi = study.box
     lines.append(f"Lipschitz constant of f on the visited box [{', '.join(f'{a:.3g}' for a in lo)}] x "
                  f"[{', '.join(f'{a:.3g}' for a in hi)}]: {study.lipschitz:.4f}")

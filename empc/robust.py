@@ -44,6 +44,12 @@ LOG_TAU_RANGE = (-20.0, 20.0)
 #: keeps their data well scaled near the origin, where the input bound is far from active.
 INPUT_SCALE_CAP = 1e2
 
+#: Certified lower bounds are reduced by this relative amount, which covers the solver's tolerance.
+CERTIFIED_SLACK = 1e-6
+
+#: The enclosures of the reachable states stop growing the lower bound's horizon beyond this width.
+ENCLOSURE_CAP = 1e3
+
 #: Grid points per axis for the Lipschitz constant of f on a box.
 LIPSCHITZ_GRID = 21
 
@@ -63,11 +69,33 @@ def _paper_jacobian(x):
                      [0.0, 1.0 / d, -2.0 * x[2] * x[1] / d ** 2]])
 
 
-#: name -> (f, Jacobian, number of states it needs or None for any)
+def _interval_product(lo, hi, g_lo, g_hi):
+    products = np.stack([lo * g_lo, lo * g_hi, hi * g_lo, hi * g_hi])
+    return products.min(axis=0), products.max(axis=0)
+
+
+def _paper_interval(lo, hi):
+    """An enclosure of _paper over the box [lo, hi]: [x1, x2] times 1 / (2 + x3^2) in [g_lo, g_hi]."""
+    square_lo = 0.0 if lo[2] <= 0.0 <= hi[2] else min(lo[2] ** 2, hi[2] ** 2)
+    g_lo, g_hi = 1.0 / (2.0 + max(lo[2] ** 2, hi[2] ** 2)), 1.0 / (2.0 + square_lo)
+    f_lo, f_hi = _interval_product(lo[:2], hi[:2], g_lo, g_hi)
+    return np.concatenate([[0.0], f_lo]), np.concatenate([[0.0], f_hi])
+
+
+@dataclass(frozen=True)
+class _Kind:
+    f: object
+    jacobian: object
+    interval: object            # (lo, hi) -> an enclosure (lo, hi) of f over the box
+    states: int | None          # the number of states it needs, None for any
+
+
 NONLINEARITIES = {
-    "none": (np.zeros_like, lambda x: np.zeros((x.size, x.size)), None),
-    "paper": (_paper, _paper_jacobian, 3),
-    "tanh": (np.tanh, lambda x: np.diag(1.0 - np.tanh(x) ** 2), None),
+    "none": _Kind(np.zeros_like, lambda x: np.zeros((x.size, x.size)),
+                  lambda lo, hi: (np.zeros_like(lo), np.zeros_like(hi)), None),
+    "paper": _Kind(_paper, _paper_jacobian, _paper_interval, 3),
+    "tanh": _Kind(np.tanh, lambda x: np.diag(1.0 - np.tanh(x) ** 2),
+                  lambda lo, hi: (np.tanh(lo), np.tanh(hi)), None),
 }
 
 
@@ -79,10 +107,14 @@ class Nonlinearity:
     scale: float
 
     def __call__(self, x):
-        return self.scale * NONLINEARITIES[self.kind][0](np.asarray(x, dtype=float))
+        return self.scale * NONLINEARITIES[self.kind].f(np.asarray(x, dtype=float))
 
     def jacobian(self, x):
-        return self.scale * NONLINEARITIES[self.kind][1](np.asarray(x, dtype=float))
+        return self.scale * NONLINEARITIES[self.kind].jacobian(np.asarray(x, dtype=float))
+
+    def interval(self, lo, hi):
+        f_lo, f_hi = NONLINEARITIES[self.kind].interval(lo, hi)
+        return self.scale * f_lo, self.scale * f_hi
 
     @property
     def is_zero(self) -> bool:
@@ -518,28 +550,37 @@ def simulate(name, problem, f: Nonlinearity, x0, steps) -> Run:
 
 @dataclass(frozen=True)
 class LowerBound:
-    """min over u_0..u_{N-1} of sum_{k<N} x_k'Q x_k + u_k'R u_k on the plant with c f from x(0).
+    """Bounds on J_N = min over u_0..u_{N-1}, ||u_k|| <= u_max, of sum_{k<N} x_k'Q x_k + u_k'R u_k on the
+    plant with c f from x(0). Every controller with ||u|| <= u_max has J0 >= J_N (all terms are >= 0).
 
-    Every controller with ||u|| <= u_max has J0 (N samples or infinitely many) >= the global minimum.
-    ``certified``: the value is that global minimum (convex QP, f = 0); otherwise it is the best local
-    optimum of ``starts`` L-BFGS-B runs (|u_j| <= u_max, a box containing the ball), an upper estimate of
-    the global minimum.
+    ``value`` is a certified lower bound on J_N, from the convex QP of :func:`_relaxed_optimum` over the
+    first ``certified_samples`` samples (f = 0: all N, and the value is J_N). ``local`` is the best local
+    optimum of the nonlinear problem found by L-BFGS-B (|u_j| <= u_max; None when f = 0): an upper
+    estimate of J_N, so J_N lies in [value, local].
     """
 
     value: float
+    certified_samples: int
     horizon: int
-    certified: bool
+    local: float | None
     starts: int
-    u: np.ndarray
+    u: np.ndarray               # the optimal (QP) or best local (NLP) input sequence
+
+
+def trajectory(problem, f, x0, u):
+    """x_0..x_K of the plant with c f under the inputs u_0..u_{K-1} (open loop)."""
+    p = problem
+    xs = [np.asarray(x0, dtype=float)]
+    for uk in u:
+        xs.append(p.Ap @ xs[-1] + p.Bp @ uk + f(xs[-1]))
+    return xs
 
 
 def _cost_and_gradient(u_flat, problem, f, x0, N):
     """Single shooting: the N-sample cost and its gradient by the adjoint recursion."""
     p = problem
     u = u_flat.reshape(N, p.m)
-    xs = [np.asarray(x0, dtype=float)]
-    for k in range(N - 1):
-        xs.append(p.Ap @ xs[k] + p.Bp @ u[k] + f(xs[k]))
+    xs = trajectory(p, f, x0, u[:-1])
     cost = sum(float(x @ p.Q @ x) for x in xs) + float(np.einsum("ki,ij,kj->", u, p.R, u))
     grad = np.zeros_like(u)
     lam = np.zeros(p.n)                 # d cost / d x_{k+1}
@@ -549,21 +590,58 @@ def _cost_and_gradient(u_flat, problem, f, x0, N):
     return cost, grad.ravel()
 
 
+def _enclosures(problem, f, x0, N):
+    """Boxes [x_k] holding every state reachable with |u_j| <= u_max, and [f_k] holding f over [x_k],
+    k < N, stopped once a box is wider than ENCLOSURE_CAP (a shorter horizon still gives a bound).
+
+    Centre-radius propagation of the linear part plus the enclosure of f, rounded outwards by one ulp."""
+    p = problem
+    lo = hi = np.asarray(x0, dtype=float)
+    boxes = []
+    for _ in range(N):
+        if np.max(hi - lo) > ENCLOSURE_CAP:
+            break
+        f_lo, f_hi = f.interval(lo, hi)
+        boxes.append((lo, hi, f_lo, f_hi))
+        centre, radius = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        spread = np.abs(p.Ap) @ radius + np.abs(p.Bp) @ np.full(p.m, p.u_max)
+        lo = np.nextafter(p.Ap @ centre - spread + f_lo, -np.inf)
+        hi = np.nextafter(p.Ap @ centre + spread + f_hi, np.inf)
+    return boxes
+
+
+def _relaxed_optimum(problem, x0, boxes):
+    """(optimum, u) of the cost over len(boxes) samples on x+ = Ap x + Bp u + w, with w_k in [f_k] and x_k
+    in [x_k]: a convex QP that every plant trajectory satisfies (w_k = f(x_k)), hence a lower bound on
+    J_N; with f = 0 it is J_N itself."""
+    p, N = problem, len(boxes)
+    u, w = cp.Variable((N, p.m)), cp.Variable((N, p.n))
+    x = [x0]
+    for k in range(N - 1):
+        x.append(p.Ap @ x[k] + p.Bp @ u[k] + w[k])
+    constraints = [cp.norm(u[k], 2) <= p.u_max for k in range(N)]
+    for k, (lo, hi, f_lo, f_hi) in enumerate(boxes):
+        constraints += [w[k] >= f_lo, w[k] <= f_hi]
+        if k > 0:
+            constraints += [x[k] >= lo, x[k] <= hi]
+    cost = float(x0 @ p.Q @ x0) + sum(cp.quad_form(xk, p.Q) for xk in x[1:]) + sum(
+        cp.quad_form(u[k], p.R) for k in range(N))
+    relaxed = cp.Problem(cp.Minimize(cost), constraints)
+    relaxed.solve(solver=cp.CLARABEL)
+    # Less the solver's tolerance, so that the value stays below the optimum.
+    return float(relaxed.value) * (1.0 - CERTIFIED_SLACK), u.value
+
+
 def lower_bound(problem, f: Nonlinearity, x0, horizon, warm_starts=()) -> LowerBound:
     """:class:`LowerBound` of the N = ``horizon`` sample cost; warm starts are input sequences (N, m)."""
     p, N = problem, horizon
     x0 = np.asarray(x0, dtype=float)
-    u = cp.Variable((N, p.m))
-    x = [x0]
-    for k in range(N - 1):
-        x.append(p.Ap @ x[k] + p.Bp @ u[k])
-    qp = cp.Problem(cp.Minimize(sum(cp.quad_form(xk, p.Q) for xk in x[1:]) + float(x0 @ p.Q @ x0)
-                                + sum(cp.quad_form(u[k], p.R) for k in range(N))),
-                    [cp.norm(u[k], 2) <= p.u_max for k in range(N)])
-    qp.solve(solver=cp.CLARABEL)
+    boxes = _enclosures(p, f, x0, N)
+    value, u_relaxed = _relaxed_optimum(p, x0, boxes)
     if f.is_zero:
-        return LowerBound(float(qp.value), N, True, 1, u.value)
-    starts = [u.value, np.zeros((N, p.m)), np.full((N, p.m), p.u_max), np.full((N, p.m), -p.u_max)]
+        return LowerBound(value, len(boxes), N, None, 0, u_relaxed)
+    u_relaxed = np.vstack([u_relaxed, np.zeros((N - len(boxes), p.m))])
+    starts = [u_relaxed, np.zeros((N, p.m)), np.full((N, p.m), p.u_max), np.full((N, p.m), -p.u_max)]
     starts += [np.asarray(w, dtype=float)[:N] for w in warm_starts if len(w) >= N]
     best = None
     for start in starts:
@@ -573,7 +651,7 @@ def lower_bound(problem, f: Nonlinearity, x0, horizon, warm_starts=()) -> LowerB
                                     options={"maxiter": 2000, "ftol": 1e-13, "gtol": 1e-9})
         if best is None or r.fun < best.fun:
             best = r
-    return LowerBound(float(best.fun), N, False, len(starts), best.x.reshape(N, p.m))
+    return LowerBound(value, len(boxes), N, float(best.fun), len(starts), best.x.reshape(N, p.m))
 
 
 def lipschitz_on_box(f: Nonlinearity, lo, hi) -> float:
@@ -613,8 +691,8 @@ def load_robust_spec(path) -> RobustSpec:
     Bp = plant.read("B", _REQUIRED, r.matrix, rows=n, why="nx, from A")
     Cp = plant.read("C", _REQUIRED, r.matrix, cols=n, why="nx, from A")
     kind = plant.read("nonlinearity", "none", r.string, choices=tuple(NONLINEARITIES))
-    if NONLINEARITIES[kind][2] not in (None, n):
-        r.fail(plant.key("nonlinearity"), f"'{kind}' needs {NONLINEARITIES[kind][2]} states, the plant has {n}")
+    if NONLINEARITIES[kind].states not in (None, n):
+        r.fail(plant.key("nonlinearity"), f"'{kind}' needs {NONLINEARITIES[kind].states} states, the plant has {n}")
     scale = plant.read("scale", 1.0, r.number, at_least=0.0)
     design = top.table("design", ("lipschitz", "Q", "R", "u_max"), required=True)
     Lp = design.read("lipschitz", _REQUIRED, r.number, at_least=0.0)
@@ -633,7 +711,8 @@ def load_robust_spec(path) -> RobustSpec:
 
 @dataclass
 class Study:
-    """The three controllers' runs, the lower bound and the Lipschitz constant on the visited box."""
+    """The three controllers' runs, the lower bound and the Lipschitz constant of f on the box visited by
+    the runs and by the lower bound's optimal (or best local) input sequence."""
 
     spec: RobustSpec
     runs: dict
@@ -652,6 +731,7 @@ def run_study(spec: RobustSpec, controllers=CONTROLLERS) -> Study:
     runs = {name: simulate(name, p, spec.nonlinearity, spec.x0, spec.steps) for name in controllers}
     ok = [run for run in runs.values() if run.status == "ok"]
     bound = lower_bound(p, spec.nonlinearity, spec.x0, spec.steps, [run.u for run in ok])
-    visited = np.vstack([spec.x0[None, :]] + [run.x for run in ok])
+    best = np.array(trajectory(p, spec.nonlinearity, spec.x0, bound.u[:-1]))
+    visited = np.vstack([best] + [run.x for run in ok])
     lo, hi = visited.min(axis=0), visited.max(axis=0)
     return Study(spec, runs, bound, lipschitz_on_box(spec.nonlinearity, lo, hi), (lo, hi))
