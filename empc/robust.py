@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from .spec import _REQUIRED, _Reader, _Table, read_toml
+from .spec import _REQUIRED, _Reader, _Table, plant_matrices, read_toml
 
 CONTROLLERS = ("mpdc", "mpdc_printed", "state_feedback")
 
@@ -300,11 +300,8 @@ class _SDP:
 
 
 def _psd(M):
-    return _sym_expr(M) >> 0
-
-
-def _sym_expr(M):
-    return 0.5 * (M + M.T)
+    """M >= 0 for a block matrix built symmetric (cvxpy needs the symmetry explicit)."""
+    return _sym(M) >> 0
 
 
 class StateFeedback:
@@ -684,12 +681,8 @@ def load_robust_spec(path) -> RobustSpec:
     top = _Table(r, read_toml(path), "", ("name", "plant", "design", "simulation"))
     name = top.read("name", _REQUIRED, r.identifier)
     plant = top.table("plant", ("A", "B", "C", "nonlinearity", "scale"), required=True)
-    Ap = plant.read("A", _REQUIRED, r.matrix)
+    Ap, Bp, Cp = plant_matrices(r, plant)
     n = Ap.shape[0]
-    if Ap.shape[1] != n:
-        r.fail(plant.key("A"), f"must be square (nx x nx), got {n} x {Ap.shape[1]}")
-    Bp = plant.read("B", _REQUIRED, r.matrix, rows=n, why="nx, from A")
-    Cp = plant.read("C", _REQUIRED, r.matrix, cols=n, why="nx, from A")
     kind = plant.read("nonlinearity", "none", r.string, choices=tuple(NONLINEARITIES))
     if NONLINEARITIES[kind].states not in (None, n):
         r.fail(plant.key("nonlinearity"), f"'{kind}' needs {NONLINEARITIES[kind].states} states, the plant has {n}")

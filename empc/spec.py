@@ -262,13 +262,8 @@ def _plant(r, table) -> PlantSpec:
         table.check_keys(_LINEAR_KEYS, f" for model '{model}'")
         parameters = {}
         time = table.read("time", "continuous", r.string, choices=("continuous", "discrete"))
-        A = table.read("A", _REQUIRED, r.matrix)
-        nx = A.shape[0]
-        if A.shape[1] != nx:
-            r.fail(table.key("A"), f"must be square (nx x nx), got {nx} x {A.shape[1]}")
-        B = table.read("B", _REQUIRED, r.matrix, rows=nx, why="nx, from A")
-        C = table.read("C", _REQUIRED, r.matrix, cols=nx, why="nx, from A")
-        nu, ny = B.shape[1], C.shape[0]
+        A, B, C = plant_matrices(r, table)
+        nx, nu, ny = A.shape[0], B.shape[1], C.shape[0]
         D = table.read("D", np.zeros((ny, nu)).tolist(), r.matrix, rows=ny, cols=nu,
                        why="ny from C, nu from B")
         states = table.read("states", [f"x{i + 1}" for i in range(nx)], r.names, length=nx, why="nx")
@@ -280,6 +275,17 @@ def _plant(r, table) -> PlantSpec:
         r.fail(table.key("measured"), "at least one output must be measured")
     return PlantSpec(model=model, time=time, parameters=parameters, A=A, B=B, C=C, D=D,
                      states=tuple(states), inputs=tuple(inputs), outputs=tuple(outputs), measured=measured)
+
+
+def plant_matrices(r, table):
+    """The required A (square), B and C of a plant table, their sizes checked against each other."""
+    A = table.read("A", _REQUIRED, r.matrix)
+    nx = A.shape[0]
+    if A.shape[1] != nx:
+        r.fail(table.key("A"), f"must be square (nx x nx), got {nx} x {A.shape[1]}")
+    B = table.read("B", _REQUIRED, r.matrix, rows=nx, why="nx, from A")
+    C = table.read("C", _REQUIRED, r.matrix, cols=nx, why="nx, from A")
+    return A, B, C
 
 
 def _mpc(r, table, plant) -> MPCSpec:
