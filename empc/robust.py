@@ -277,6 +277,10 @@ def _scaled_input_bound(problem, s):
     return min(problem.u_max / s, INPUT_SCALE_CAP) ** 2
 
 
+def _ms_since(start):
+    return 1000.0 * (time.perf_counter() - start)
+
+
 class _SDP:
     """A cvxpy problem built once with the state as a Parameter, solved each sample with clarabel."""
 
@@ -290,13 +294,14 @@ class _SDP:
         try:
             self.problem.solve(solver=cp.CLARABEL, tol_gap_rel=SOLVER_TOLERANCE, tol_feas=SOLVER_TOLERANCE,
                                tol_gap_abs=SOLVER_TOLERANCE)
-            status = self.problem.status
         except cp.error.SolverError as exc:
-            status = f"solver error ({exc})"
-        ms = 1000.0 * (time.perf_counter() - start)
+            return "infeasible", f"the LMI problem could not be solved: {exc}", None, _ms_since(start)
+        status = self.problem.status
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return "ok", status, {k: np.atleast_1d(v.value) for k, v in self.variables.items()}, ms
-        return "infeasible", f"the LMI problem is {status}", None, ms
+            values = {k: np.atleast_1d(v.value) for k, v in self.variables.items()}
+            return "ok", status, values, _ms_since(start)
+        message = f"the LMI problem is infeasible at this state (solver status: {status})"
+        return "infeasible", message, None, _ms_since(start)
 
 
 def _psd(M):
@@ -552,8 +557,9 @@ class LowerBound:
 
     ``value`` is a certified lower bound on J_N, from the convex QP of :func:`_relaxed_optimum` over the
     first ``certified_samples`` samples (f = 0: all N, and the value is J_N). ``local`` is the best local
-    optimum of the nonlinear problem found by L-BFGS-B (|u_j| <= u_max; None when f = 0): an upper
-    estimate of J_N, so J_N lies in [value, local].
+    optimum of the nonlinear problem found by L-BFGS-B (|u_j| <= u_max; None when f = 0): with one input
+    an upper estimate of J_N, so J_N lies in [value, local] (with several, the box is larger than the
+    ball and ``local`` estimates the box problem's optimum instead).
     """
 
     value: float
