@@ -7,7 +7,8 @@ Rows: the example as printed (c = 1, Lp = 0.5), then f scaled by c in {0, 0.05, 
 Lipschitz constant Lp in {0, 0.05, 0.1}. The lower bound is certified (c = 0: the optimum of the
 N-sample cost; otherwise a QP relaxation on interval enclosures, see empc.robust.LowerBound); "local
 optimum" is the best local optimum found, an upper estimate of the same optimum. "L(visited)" is the Lipschitz constant of c f on the box the
-trajectories visit; a design with Lp below it has no guarantee on this run.
+trajectories visit; a design with Lp below it has no guarantee on this run. For Lp > 0 a fourth row
+runs mpdc with lipschitz_term = "s-procedure" (a decrease robust to every f with that constant).
 """
 
 import argparse
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from empc.robust import Nonlinearity, load_robust_spec, run_study
+from empc.robust import Nonlinearity, load_robust_spec, run_study, simulate
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "mpdc_paper.toml"
 
@@ -38,15 +39,19 @@ def main():
         study = run_study(spec)
         b = study.bound
         bound = f"{b.value:.3f}" + ("" if b.local is None else f" (local optimum {b.local:.3f})")
-        for name, run in study.runs.items():
+        runs = dict(study.runs)
+        if Lp > 0:
+            robust = dataclasses.replace(spec.problem, lipschitz_term="s-procedure")
+            runs["mpdc (s-procedure)"] = simulate("mpdc", robust, spec.nonlinearity, spec.x0, spec.steps)
+        for name, run in runs.items():
             s = run.summary()
-            robust = min((x.robust for x in run.certificates if x is not None), default=None)
+            margin = min((x.robust for x in run.certificates if x is not None), default=None)
 
             def fmt(v, f=".3f"):
                 return "—" if v is None else format(v, f)
             print(f"| {c:g} | {Lp:g} | {study.lipschitz:.3f} | {bound} | {name} | {s['status']} "
                   f"| {fmt(s['gamma0'])} | {fmt(s['J0'])} | {fmt(s['max_abs_u'])} | {fmt(s['median_solve_ms'], '.1f')} "
-                  f"| {np.max(run.solve_ms):.1f} | {fmt(robust, '.2e')} |", flush=True)
+                  f"| {np.max(run.solve_ms):.1f} | {fmt(margin, '.2e')} |", flush=True)
 
 
 if __name__ == "__main__":

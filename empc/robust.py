@@ -50,6 +50,11 @@ CERTIFIED_SLACK = 1e-6
 #: The enclosures of the reachable states stop growing the lower bound's horizon beyond this width.
 ENCLOSURE_CAP = 1e3
 
+#: log10 of the S-procedure multiplier of ``mpdc`` with lipschitz_term = "s-procedure": a grid at k = 0
+#: (scaled problem), then a bounded search within one grid step of the best point; held afterwards.
+LOG10_TAU_GRID = np.arange(-3.0, 7.0)
+TAU_SEARCH_ITERATIONS = 12
+
 #: Grid points per axis for the Lipschitz constant of f on a box.
 LIPSCHITZ_GRID = 21
 
@@ -132,6 +137,7 @@ class Problem:
     R: np.ndarray
     u_max: float
     Lp: float
+    lipschitz_term: str = "theorem1"    # mpdc's decrease: "theorem1" (eq. 13, LMI 26) | "s-procedure"
 
     @property
     def n(self) -> int:
@@ -380,6 +386,11 @@ class MPDC:
     xc(0) = 0, it is xp' X xp <= 1; afterwards the controller state is set to the minimiser of xi' P xi
     over xc, for which xi' P xi = gamma xp' Y^-1 xp, i.e. [[1, xp'], [xp, Y]] >= 0.
     printed=True (``mpdc_printed``): (25) with V a free symmetric variable and the carried xc.
+
+    lipschitz_term = "s-procedure" (``mpdc`` only, Lp > 0) replaces LMI 26 by the decrease for every f with
+    ||f(xp)|| <= Lp ||xp||, with the S-procedure multiplier tau fixed at k = 0 (docs/robust.md, 2.7):
+    [[S, A_, [I; X], 0, 0], [A_', S, 0, Lp W', Z'], [[I, X], 0, tau I, 0, 0], [0, Lp W, 0, I / tau, 0],
+    [0, Z, 0, 0, gamma I]] >= 0, W = [Y, I].
     """
 
     def __init__(self, problem: Problem, printed: bool):
@@ -397,12 +408,23 @@ class MPDC:
         A_ = cp.bmat([[Ap @ Y + Bp @ M, Ap - Bp @ N @ Cp], [K, X @ Ap - L @ Cp]])     # eq. 51
         S = cp.bmat([[Y, I], [I, X]])
         Zc = cp.bmat([[Qh @ Y, Qh], [Rh @ M, -Rh @ N @ Cp]])
-        lmi26 = cp.bmat([[(1 - Lp ** 2) * S - Lp * (A_ + A_.T), A_.T, Zc.T],
-                         [A_, S, Z((2 * n, n + m))],
-                         [Zc, Z((n + m, 2 * n)), gamma * np.eye(n + m)]])
+        self.robust = p.lipschitz_term == "s-procedure" and Lp > 0 and not printed
+        if self.robust:
+            self.tau, self.tau_inv, self.tau_scaled = cp.Parameter(pos=True), cp.Parameter(pos=True), None
+            W, IX = cp.bmat([[Y, I]]), cp.bmat([[I], [X]])
+            decrease = cp.bmat([
+                [S, A_, IX, Z((2 * n, n)), Z((2 * n, n + m))],
+                [A_.T, S, Z((2 * n, n)), Lp * W.T, Zc.T],
+                [IX.T, Z((n, 2 * n)), self.tau * I, Z((n, n)), Z((n, n + m))],
+                [Z((n, 2 * n)), Lp * W, Z((n, n)), self.tau_inv * I, Z((n, n + m))],
+                [Z((n + m, 2 * n)), Zc, Z((n + m, n)), Z((n + m, n)), gamma * np.eye(n + m)]])
+        else:
+            decrease = cp.bmat([[(1 - Lp ** 2) * S - Lp * (A_ + A_.T), A_.T, Zc.T],      # LMI 26
+                                [A_, S, Z((2 * n, n + m))],
+                                [Zc, Z((n + m, 2 * n)), gamma * np.eye(n + m)]])
         lmi24 = cp.bmat([[S, cp.bmat([[M.T], [-(N @ Cp).T]])],
                          [cp.bmat([[M, -N @ Cp]]), self.u_max2 * np.eye(m)]])
-        common = [_psd(cp.bmat([[Y, I], [I, X - COUPLING * I]])), _psd(lmi24), _psd(lmi26)]   # 23, 24, 26
+        common = [_psd(cp.bmat([[Y, I], [I, X - COUPLING * I]])), _psd(lmi24), _psd(decrease)]  # 23, 24, 26
         variables = {"X": X, "Y": Y, "K": K, "L": L, "M": M, "N": N, "gamma": gamma}
         self.xp = cp.Parameter((n, 1))
         one = np.ones((1, 1))
@@ -419,7 +441,7 @@ class MPDC:
                                      variables)}
 
     def design(self, xp, xc, first):
-        """(status, message, Design or None, None (Theorem 1's inequality), ms)."""
+        """(status, message, Design or None, tau of the decrease LMI or None (Theorem 1's (13)), ms)."""
         s = _state_scale(np.concatenate([xp, xc]) if self.printed else xp)
         self.xp.value, self.u_max2.value = (xp / s).reshape(-1, 1), _scaled_input_bound(self.problem, s)
         if self.printed:
@@ -428,13 +450,44 @@ class MPDC:
             if np.any(xc != 0):
                 raise ValueError("mpdc starts from xc(0) = 0")
             self.xpxp.value = np.outer(xp, xp) / s ** 2
+        search_ms = 0.0
+        if self.robust:
+            if first:
+                start = time.perf_counter()
+                self.tau_scaled = self._choose_tau()
+                search_ms = _ms_since(start)
+            if self.tau_scaled is None:
+                return "infeasible", "the LMI problem is infeasible at this state for every multiplier " \
+                       f"tau in 1e{LOG10_TAU_GRID[0]:g}..1e{LOG10_TAU_GRID[-1]:g}", None, None, search_ms
+            self._set_tau(self.tau_scaled)
         status, message, v, ms = self.sdps[first].solve()
         if v is None:
-            return status, message, None, None, ms
+            return status, message, None, None, ms + search_ms
         d = self._recover(v)
         d.gamma *= s ** 2
         d.Pn /= s ** 2
-        return status, message, d, None, ms
+        return status, message, d, self.tau_scaled / s ** 2 if self.robust else None, ms + search_ms
+
+    def _set_tau(self, tau):
+        self.tau.value, self.tau_inv.value = tau, 1.0 / tau
+
+    def _choose_tau(self):
+        """The multiplier of the scaled problem minimising gamma at k = 0 (its data already set); None when
+        no tau of the search is feasible."""
+        def gamma_at(log10_tau):
+            self._set_tau(10.0 ** log10_tau)
+            status, _, v, _ = self.sdps[True].solve()
+            return float(v["gamma"][0]) if v is not None else math.inf
+
+        gammas = [gamma_at(t) for t in LOG10_TAU_GRID]
+        best = int(np.argmin(gammas))
+        if math.isinf(gammas[best]):
+            return None
+        step = LOG10_TAU_GRID[1] - LOG10_TAU_GRID[0]
+        t = LOG10_TAU_GRID[best]
+        r = scipy.optimize.minimize_scalar(lambda u: min(gamma_at(u), 1e300), bounds=(t - step, t + step),
+                                           method="bounded", options={"maxiter": TAU_SEARCH_ITERATIONS})
+        return 10.0 ** (float(r.x) if r.fun <= gammas[best] else t)
 
     def _recover(self, v) -> Design:
         """Controller from eqs. 45 / 28-31 with U, V of eq. 32 (U V = I - X Y); P / gamma = Pi2 Pi1^-1."""
@@ -693,18 +746,19 @@ def load_robust_spec(path) -> RobustSpec:
     if NONLINEARITIES[kind].states not in (None, n):
         r.fail(plant.key("nonlinearity"), f"'{kind}' needs {NONLINEARITIES[kind].states} states, the plant has {n}")
     scale = plant.read("scale", 1.0, r.number, at_least=0.0)
-    design = top.table("design", ("lipschitz", "Q", "R", "u_max"), required=True)
+    design = top.table("design", ("lipschitz", "lipschitz_term", "Q", "R", "u_max"), required=True)
     Lp = design.read("lipschitz", _REQUIRED, r.number, at_least=0.0)
     if Lp >= 1.0:
         r.fail(design.key("lipschitz"), f"must be < 1 (eq. 26 has 1 - Lp^2 on its diagonal), got {Lp!r}")
     Q = design.read("Q", 1.0, r.covariance, n=n, definite=False, why="nx")
     R = design.read("R", 1.0, r.covariance, n=Bp.shape[1], definite=True, why="nu, from B")
     u_max = design.read("u_max", _REQUIRED, r.number, above=0.0)
+    term = design.read("lipschitz_term", "theorem1", r.string, choices=("theorem1", "s-procedure"))
     sim = top.table("simulation", ("x0", "steps"), required=True)
     x0 = np.array([r.number(v, sim.key("x0"), where=f"entry {i + 1}: ")
                    for i, v in enumerate(sim.read("x0", _REQUIRED, r.array, length=n, why="nx"))])
     steps = sim.read("steps", 60, r.integer, at_least=1)
-    return RobustSpec(name=name, problem=Problem(Ap=Ap, Bp=Bp, Cp=Cp, Q=Q, R=R, u_max=u_max, Lp=Lp),
+    return RobustSpec(name=name, problem=Problem(Ap=Ap, Bp=Bp, Cp=Cp, Q=Q, R=R, u_max=u_max, Lp=Lp, lipschitz_term=term),
                       nonlinearity=Nonlinearity(kind, scale), x0=x0, steps=steps, source=source)
 
 

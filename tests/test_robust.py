@@ -60,6 +60,18 @@ def test_mpdc_theorem1_is_not_a_robust_bound():
     assert min(cert.robust for cert in run.certificates) < -1e-3
 
 
+def test_mpdc_with_the_s_procedure_is_robust():
+    """lipschitz_term = "s-procedure": the decrease holds for every f with ||f(xp)|| <= Lp ||xp||, and the
+    robust gamma0 is no smaller than the state feedback's on this example (docs/robust.md, 2.7)."""
+    problem = dataclasses.replace(example(0.05), lipschitz_term="s-procedure")
+    run = simulate("mpdc", problem, Nonlinearity("paper", 0.05), X0, 6)
+    assert run.status == "ok" and run.held == 0
+    for cert in run.certificates:       # 1e-5: the recovery is worse conditioned than with LMI 26
+        assert min(cert.lyapunov, cert.robust, cert.input, cert.ellipsoid) >= -1e-5, cert
+    feedback = simulate("state_feedback", example(0.05), Nonlinearity("paper", 0.05), X0, 1)
+    assert run.gamma[0] >= feedback.gamma[0]
+
+
 def test_printed_reading_leaves_the_ellipsoid(linear_runs):
     """V free in (25): the carried closed-loop state lies outside the true ellipsoid xi' P xi <= gamma."""
     runs, _ = linear_runs
