@@ -66,7 +66,8 @@ def format_study(study) -> str:
     spec, p, b = study.spec, study.spec.problem, study.bound
     f = spec.nonlinearity
     lines = [f"{spec.name}: {spec.steps} samples from x(0) = {np.array2string(spec.x0, separator=', ')}, "
-             f"||u|| <= {p.u_max:g}, f = {f.scale:g} * {f.kind}, design Lp = {p.Lp:g}"]
+             f"||u|| <= {p.u_max:g}, f = {f.scale:g} * {f.kind}, design Lp = {p.Lp:g} "
+             f"(mpdc decrease: {p.lipschitz_term})"]
     how = ("the optimum, convex QP" if b.local is None else
            f"QP relaxation on interval enclosures of the reachable states, first {b.certified_samples} samples")
     lines.append(f"lower bound on J0 of any controller with ||u|| <= {p.u_max:g}: {b.value:.4f} "
