@@ -30,8 +30,8 @@ CONTROLLERS = ("mpdc", "mpdc_printed", "state_feedback")
 #: Strictness of the LMIs written "> 0": Qt >= STRICT I (state feedback).
 STRICT = 1e-6
 
-#: (23) made strict in the form X - Y^-1 >= COUPLING I ([[Y, I], [I, X - COUPLING I]] >= 0): at the optimum
-#: X - Y^-1 tends to singular, and U, V of eq. 32 with it, which makes the recovered controller blow up.
+#: (23) made strict in the form X - Y^-1 >= COUPLING I ([[Y, I], [I, X - COUPLING I]] >= 0, scaled problem):
+#: at the optimum X - Y^-1 tends to singular, and U, V of eq. 32 with it; this bounds their conditioning.
 COUPLING = 1e-3
 
 #: Solver tolerances handed to clarabel (relative gap and feasibility).
@@ -564,12 +564,10 @@ def simulate(name, problem, f: Nonlinearity, x0, steps) -> Run:
     """
     p = problem
     controller = make_controller(name, p)
-    xp, xc = np.asarray(x0, dtype=float), None
+    xp, xc = np.asarray(x0, dtype=float), np.zeros(0 if name == "state_feedback" else p.n)
     xs, us, gammas, times, certificates, realised = [xp], [], [], [], [], []
     design, tau, held, cost = None, None, 0, 0.0
     for k in range(steps):
-        if xc is None:
-            xc = np.zeros(0 if name == "state_feedback" else p.n)
         status, message, new, new_tau, ms = controller.design(xp, xc, first=k == 0)
         times.append(ms)
         if new is None:
