@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -298,8 +299,10 @@ class _SDP:
         """(status, message, values or None, wall-clock ms)."""
         start = time.perf_counter()
         try:
-            self.problem.solve(solver=cp.CLARABEL, tol_gap_rel=SOLVER_TOLERANCE, tol_feas=SOLVER_TOLERANCE,
-                               tol_gap_abs=SOLVER_TOLERANCE)
+            with warnings.catch_warnings():     # "optimal_inaccurate": the certificates judge the answer
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=cp.CLARABEL, tol_gap_rel=SOLVER_TOLERANCE, tol_feas=SOLVER_TOLERANCE,
+                                   tol_gap_abs=SOLVER_TOLERANCE)
         except cp.error.SolverError as exc:
             return "infeasible", f"the LMI problem could not be solved: {exc}", None, _ms_since(start)
         status = self.problem.status
