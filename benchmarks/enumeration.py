@@ -135,8 +135,9 @@ def ppopt_program(problem):
 
 
 def ppopt_partition(problem, solution):
-    """PPOPT's critical regions as an empc Partition, for :func:`sample_partition` (no neighbours, centres
-    or feasible set: the check uses only ``locate`` and the laws)."""
+    """PPOPT's critical regions as an empc Partition, for :func:`sample_partition`, which uses only
+    ``locate`` and the laws: no neighbours, centres or active sets (PPOPT numbers the constraints of its
+    reduced program), and the box stands in for the feasible set."""
     n = problem.n_theta
     regions = []
     for cr in solution.critical_regions:
@@ -145,7 +146,7 @@ def ppopt_partition(problem, solution):
         keep = norms > 0
         regions.append(Region(E=E[keep] / norms[keep, None], e=e[keep] / norms[keep],
                               K=np.asarray(cr.A, float), k=np.asarray(cr.b, float).reshape(-1),
-                              active=tuple(int(i) for i in cr.active_set), neighbours=(),
+                              active=(), neighbours=(),
                               center=np.full(n, np.nan), radius=float("nan")))
     box = (np.vstack([np.eye(n), -np.eye(n)]), np.concatenate([problem.ub, -problem.lb]))
     return Partition(problem, regions, feasible_set=box)
@@ -249,6 +250,8 @@ def versions(tools):
 
 
 def cell(record):
+    if record["status"] == "error":
+        return "error: " + record["error"][:60].replace("|", "/")
     if record["status"] != "done":
         return record["status"]
     text = f"{record['time']:.3g} s, {record['regions']}"
@@ -307,12 +310,15 @@ def summarise(rows, tools, timeout):
         solved = [r[tool] for r in table if r[tool]["solved"]]
         within = {b: (sum(x["time"] <= b for x in solved) / len(table) if b <= timeout else None)
                   for b in BUDGETS}
-        ratios = [r[tool]["time"] / r["empc"]["time"] for r in table
-                  if tool != "empc" and "empc" in r and r[tool]["solved"] and r["empc"]["solved"]]
+        both = [r for r in table if tool != "empc" and "empc" in r and r[tool]["solved"] and r["empc"]["solved"]]
+        ratios = [r[tool]["time"] / r["empc"]["time"] for r in both]
         total = sum(x["time"] for x in solved)
         summary[tool] = {"solved": len(solved), "problems": len(table), "within": within,
                          "median_ratio": median(ratios) if ratios else None,
                          "worst_ratio": min(ratios) if ratios else None, "ratios": len(ratios),
+                         "same_regions": sum(r[tool]["regions"] == r["empc"]["regions"] for r in both),
+                         "only_this": sum(r[tool]["solved"] and not r["empc"]["solved"] for r in table
+                                          if tool != "empc" and "empc" in r),
                          "regions_per_second": sum(x["regions"] for x in solved) / total if total else None}
     return summary
 
@@ -320,14 +326,16 @@ def summarise(rows, tools, timeout):
 def summary_table(summary, timeout):
     budgets = " | ".join(f"solved <= {b:g} s" for b in BUDGETS)
     lines = [f"| tool | {budgets} | median PPOPT/empc | worst (min) PPOPT/empc | problems both solve "
-             f"| regions / s |", "|" + "---|" * (len(BUDGETS) + 5)]
+             f"| same regions as empc | solved, empc not | regions / s |", "|" + "---|" * (len(BUDGETS) + 7)]
     for tool, s in summary.items():
         fractions = " | ".join("n/a (timeout)" if s["within"][b] is None else f"{100 * s['within'][b]:.0f} %"
                                for b in BUDGETS)
         ratio = (lambda x: "-" if x is None else f"{x:.3g}")
         rate = "-" if s["regions_per_second"] is None else f"{s['regions_per_second']:.0f}"
+        counts = (" | ".join(str(s[k]) for k in ("ratios", "same_regions", "only_this")) if tool != "empc"
+                  else "- | - | -")
         lines.append(f"| {tool} | {fractions} | {ratio(s['median_ratio'])} | {ratio(s['worst_ratio'])} "
-                     f"| {s['ratios'] if tool != 'empc' else '-'} | {rate} |")
+                     f"| {counts} | {rate} |")
     return "\n".join(lines)
 
 
@@ -346,9 +354,10 @@ def targets_table(set_name, summary):
         lines.append(f"| empc >= {MEDIAN_RATIO_TARGET:g}x faster than PPOPT's fastest (median ratio) "
                      f"| {'-' if m is None else f'{m:.3g}x'} "
                      f"| {'-' if m is None else ('yes' if m >= MEDIAN_RATIO_TARGET else 'no')} |")
-        lines.append(f"| empc never slower than PPOPT's fastest (worst ratio >= {WORST_RATIO_TARGET:g}) "
-                     f"| {'-' if w is None else f'{w:.3g}x'} "
-                     f"| {'-' if w is None else ('yes' if w >= WORST_RATIO_TARGET else 'no')} |")
+        met = (w is None or w >= WORST_RATIO_TARGET) and best["only_this"] == 0
+        lines.append(f"| empc never slower than PPOPT's fastest (worst ratio >= {WORST_RATIO_TARGET:g}, and no "
+                     f"problem solved by PPOPT only) | {'-' if w is None else f'{w:.3g}x'}; "
+                     f"{best['only_this']} solved by PPOPT only | {'yes' if met else 'no'} |")
     return "\n".join(lines)
 
 
