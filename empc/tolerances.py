@@ -55,8 +55,10 @@ COVERAGE = 1e-7
 #: vertices are used only if all satisfy the region's half-spaces to this.
 VERTEX = 1e-9
 
-#: Coverage certificate: a region is relaxed by this when removed from a facet piece.
-COVER_SLACK = 1e-9
+#: Coverage certificate: a region is relaxed by this when removed from a facet piece: covered means
+#: within locate()'s tolerance of a region (at near-tangent facets a tighter slack leaves slivers
+#: that are covered only in that sense).
+COVER_SLACK = LOCATE
 
 #: Coverage certificate: a region's facet within this of the facet being covered (normal and offset,
 #: opposite orientation) is the same hyperplane: facets computed from different active sets agree only

@@ -111,7 +111,7 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
                 continue                                   # the piece lies on the boundary of Theta_f
             # Depth beyond the piece is concave along it: half of it at least midway to the centre,
             # a point at distance radius / 2 inside the piece.
-            p, step = 0.5 * (p + center), min(tol.STEP, 0.25 * depth)
+            p, step = 0.5 * (p + center), min(tol.STEP, 0.25 * depth, 0.25 * piece[4])
             j = _region_beyond(scaled, piece[2], p, normal, step)
             if j is None:
                 t = p + step * normal
