@@ -20,7 +20,8 @@ Both partitions then go through the same sampled check, :func:`empc.verify.sampl
 QP, clarabel, at ``--samples`` uniform theta in the box, the same theta for every tool): PPOPT's critical
 regions are wrapped as an empc Partition (rows scaled to unit norm), so both are located by the same code.
 A problem counts as solved by a tool only if that check finds no feasibility mismatch and
-max |z - z_QP| <= 1e-6.
+max |z - z_QP| <= 1e-6 max(1, |z_QP|) (some POP problems have |z| ~ 5e4, where two certified QP answers
+differ by 3e-6).
 
 PPOPT runs with free solvers only: LPs with GLPK (through cvxopt), QPs with DAQP. gurobipy, which PPOPT
 installs and calls by default, is blocked in this process; PPOPT's full-dimension test of a critical
@@ -76,7 +77,7 @@ PPOPT_SOLVERS = {"lp": "glpk", "qp": "daqp"}
 FASTEST = "ppopt_fastest"           # per problem, the fastest PPOPT algorithm among those that solve it
 
 BUDGETS = (1.0, 10.0, 100.0)        # s, for "solved within"
-MAX_ERROR = 1e-6                    # max |z - z_QP| of a solved problem
+MAX_ERROR = 1e-6                    # max |z - z_QP| / max(1, |z_QP|) of a solved problem
 START_GRACE = 60.0                  # s a child may take beyond the timeout to report its enumeration
 CHECK_GRACE = 300.0                 # s it may then take for the sampled check
 
@@ -188,7 +189,7 @@ def _child(tool, problem, timeout, samples, conn):
         conn.send({"status": "done", "time": elapsed, "regions": len(partition)})
         check = sample_partition(partition, samples)
         conn.send({"feasible": check["feasible"], "mismatches": check["mismatches"],
-                   "max_error": check["max_error"]})
+                   "max_error": check["max_relative_error"]})
     except _Timeout:
         conn.send({"status": "timeout", "time": timeout})
     except Exception as exc:                # any failure of a tool is a result: unsolved, with its reason
@@ -202,7 +203,7 @@ def run_one(tool, problem, timeout, samples):
     """Enumerate ``problem`` with ``tool`` in a forked child with a wall-clock ``timeout`` (s).
 
     Returns a dict: status (done, timeout, error, killed), time (s, the enumeration alone), regions,
-    feasible, mismatches, max_error (the sampled check), solved (done, checked, 0 mismatches, error
+    feasible, mismatches, max_error (the sampled check, relative to max(1, |z_QP|)), solved (done, checked, 0 mismatches, error
     <= :data:`MAX_ERROR`), error (a failure's message).
     """
     context = multiprocessing.get_context("fork")
@@ -404,7 +405,7 @@ def main():
     print(f"- machine: {machine()}; load average {os.getloadavg()[0]:.2f} at start")
     print(f"- {versions(tools)}; Python {platform.python_version()}")
     print(f"- timeout {args.timeout:g} s per tool and problem; sampled check at {args.samples} theta, "
-          f"solved = 0 mismatches and max |z - z_QP| <= {MAX_ERROR:g}")
+          f"solved = 0 mismatches and max |z - z_QP| <= {MAX_ERROR:g} max(1, |z_QP|)")
     if any(t.startswith("ppopt") for t in tools):
         print(f"- PPOPT solvers {PPOPT_SOLVERS} (gurobipy blocked; region full-dimension LPs routed to "
               f"{PPOPT_SOLVERS['lp']}); {FASTEST} = per problem the fastest PPOPT algorithm run that solves it")

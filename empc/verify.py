@@ -22,13 +22,14 @@ def sample_partition(partition, samples, seed=0):
     """Compare a partition with the online QP (clarabel) at uniform random theta in the box.
 
     Returns a dict: samples, feasible (QP feasible), mismatches (QP feasible but no region, or a region
-    but QP infeasible), max_error (max |z - z_online| where both exist), worst_theta.
+    but QP infeasible), max_error (max |z - z_online| where both exist), max_relative_error (the same
+    divided by max(1, |z_online|), for problems whose z runs to 1e4 and more), worst_theta.
     """
     problem = partition.problem
     rng = np.random.default_rng(seed)
     thetas = rng.uniform(problem.lb, problem.ub, size=(samples, problem.n_theta))
     feasible = mismatches = 0
-    max_error, worst = 0.0, None
+    max_error, max_relative, worst = 0.0, 0.0, None
     for theta in thetas:
         z, status = solve_qp(problem, theta)
         i = partition.locate(theta)
@@ -39,10 +40,11 @@ def sample_partition(partition, samples, seed=0):
             continue
         if i is not None:
             error = float(np.max(np.abs(partition.regions[i].law(theta) - z)))
+            max_relative = max(max_relative, error / max(1.0, float(np.max(np.abs(z)))))
             if error > max_error:
                 max_error, worst = error, theta
     return {"samples": samples, "feasible": feasible, "mismatches": mismatches, "max_error": max_error,
-            "worst_theta": worst}
+            "max_relative_error": max_relative, "worst_theta": worst}
 
 
 # --------------------------------------------------------------------------------------------------

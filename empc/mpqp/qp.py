@@ -60,10 +60,18 @@ def solve_qp_dense(H, q, A, b):
         if certified:
             return zd, "optimal"
     if status in _SOLVED or status.startswith("Almost"):
-        return z, "optimal"                     # uncertified: the best answer there is
+        # Uncertified (badly scaled data, costs ~1e7): the better of the two answers there are.
+        feasible = np.max(A @ zd - b) <= 1e-10 * (1.0 + np.abs(b).max()) if flag >= 1 else False
+        if feasible and _cost(H, q, zd) < _cost(H, q, z):
+            return zd, "optimal"
+        return z, "optimal"
     if flag == -1:
         return None, "infeasible"
     return None, status
+
+
+def _cost(H, q, z):
+    return 0.5 * z @ H @ z + q @ z
 
 
 def _polish(H, q, A, b, z, y):
