@@ -1,12 +1,17 @@
-"""Evaluation time of the committed cart-pole controllers against online QP solvers on the same QP.
+"""Evaluation time of the committed cart-pole controllers against online QP solvers on the same QP, and
+tree sizes and C times of larger cart-pole partitions.
 
-Run on demand: ``python benchmarks/evaluation.py [--seed S]``. For each controller in ``generated/``
-(cartpole_2n, cartpole_1n), one pool of theta is drawn uniform in the manifest's parameter box with a fixed
-seed, and every method runs on (a prefix of) that same pool:
+Run on demand: ``python benchmarks/evaluation.py [--seed S] [--horizons H ...]``. For each controller in
+``generated/`` (cartpole_2n, cartpole_1n), one pool of theta is drawn uniform in the manifest's parameter
+box with a fixed seed, and every method runs on (a prefix of) that same pool:
 
 - the generated C, included by a small harness compiled with the project's ``C_FLAGS`` (-O2) into a
   temporary folder: 10^6 evaluations cycling over the pool, timed with ``clock_gettime(CLOCK_MONOTONIC)``
-  inside C, best of 5 repeats; shown next to the bound depth * (n_theta + 1) multiply-adds;
+  inside C, best of 5 repeats; also over 10^6 distinct theta (a pool of 10^4 repeats often enough for
+  the branch predictor to learn part of the walks). Each run also times the parts alone (tree walk,
+  law, Theta_f test), the harness loop alone, and the bound kernel: depth rows of the node table tested
+  against each theta, depth x (n_theta + 1) multiply-adds without branches, the arithmetic of the
+  deepest walk at the machine's throughput;
 - the generated Python ``evaluate(theta)``, 10^4 calls (best of 3 repeats);
 - the online QP of the same spec (``build_mpqp``), 500 calls each (best of 3 repeats), each solver
   called as a user would through its Python API: clarabel direct (a ``DefaultSolver`` per call on the
@@ -17,17 +22,26 @@ seed, and every method runs on (a prefix of) that same pool:
   the next, so its errors vary a little from run to run.
 
 Prints one markdown table per controller: time per evaluation, ratio to the generated C and the largest
-|u - u_C| on theta inside Theta_f. Times are wall-clock on this machine; compare them within one run.
+|u - u_C| on theta inside Theta_f. Then one row per control horizon of cartpole_2n's spec (``--horizons``,
+default 5 .. 9, 99 .. ~1000 regions): regions, laws, enumeration and tree build time, depth, nodes,
+table bytes against nodes x (n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound
+kernel. Partitions are cached in ``benchmarks/.cache/`` (gitignored), keyed by the spec and the
+enumerator's sources. Times are wall-clock on this machine; compare them within one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import functools
+import hashlib
+import pickle
 import subprocess
 import sys
 import tempfile
+import time
 import timeit
+import tomllib
 from pathlib import Path
 
 import clarabel
@@ -40,8 +54,11 @@ from scipy import sparse
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from empc import build_mpqp, load_spec  # noqa: E402
-from empc.codegen import spec_sha256  # noqa: E402
+from empc import build_mpqp, load_spec, solve_mpqp  # noqa: E402
+from empc.codegen import render, spec_sha256  # noqa: E402
+from empc.estimator import kalman_filter  # noqa: E402
+from empc.spec import spec_from_dict  # noqa: E402
+from empc.tree import build_tree  # noqa: E402
 from empc.output import read_manifest  # noqa: E402
 from empc.verify import C_FLAGS, find_compiler, import_generated  # noqa: E402
 
@@ -60,7 +77,12 @@ OSQP_TIGHT = 1e-7           # eps_abs and eps_rel
 
 # The harness includes the generated .c (so its static tables and helpers are visible to the compiler
 # exactly as in a user's build). Arguments: theta file (n * N_THETA doubles), n, evaluations, repeats,
-# u file (the first pass's u, n * N_U doubles). Prints the best ns per evaluation and a checksum.
+# u file (the first pass's u, n * N_U doubles). Each repeat runs the evaluations cycling over the pool
+# for: the whole evaluate; its parts alone (the tree walk, the leaf's law at a precomputed leaf, the
+# Theta_f test); the bound kernel, DEPTH rows of the node table tested against every theta (DEPTH x
+# (N_THETA + 1) multiply-adds with no branch and no dependence between rows: the arithmetic of the
+# deepest walk at the machine's throughput); the loop alone (reading theta, the checksum). Prints the
+# best ns per evaluation of each, then a checksum.
 HARNESS = r"""#define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -70,6 +92,8 @@ HARNESS = r"""#define _POSIX_C_SOURCE 199309L
 
 #define N_THETA {prefix}_N_THETA
 #define N_U {prefix}_N_U
+#define N_NODES {prefix}_N_NODES
+#define KINDS 6
 
 static double seconds(void)
 {{
@@ -78,10 +102,50 @@ static double seconds(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }}
 
+static double run(int kind, const double *theta, const int *leaf, long n, long evaluations)
+{{
+    double u[N_U], checksum = 0.0;
+    long i, j;
+    int k;
+    for (i = 0, j = 0; i < evaluations; ++i) {{
+        const double *t = &theta[j * N_THETA];
+        switch (kind) {{
+        case 0:
+            checksum += {name}_evaluate(t, u);
+            checksum += u[0];
+            break;
+        case 1:
+            checksum += {name}_locate(t);
+            break;
+        case 2:
+            for (k = 0; k < N_U; ++k) {{
+                const int row = leaf[j] * N_U + k;
+                checksum += dot(&law_f[row * N_THETA], t, N_THETA) + law_g[row];
+            }}
+            break;
+        case 3:
+            checksum += outside(t);
+            break;
+        case 4:
+            for (k = 0; k < {prefix}_DEPTH; ++k) {{
+                checksum += dot(&node_a[(k % N_NODES) * N_THETA], t, N_THETA) <= node_b[k % N_NODES];
+            }}
+            break;
+        default:
+            checksum += t[0];
+        }}
+        if (++j == n) {{
+            j = 0;
+        }}
+    }}
+    return checksum;
+}}
+
 int main(int argc, char **argv)
 {{
-    long n, evaluations, repeats, i, j, r;
-    double *theta, *u_all, u[N_U], best = -1.0, checksum = 0.0;
+    long n, evaluations, repeats, i, r;
+    int kind, *leaf;
+    double *theta, *u_all, best[KINDS], checksum = 0.0;
     FILE *f;
     if (argc != 6) {{
         fprintf(stderr, "usage: %s theta.bin n evaluations repeats u.bin\n", argv[0]);
@@ -92,7 +156,8 @@ int main(int argc, char **argv)
     repeats = atol(argv[4]);
     theta = malloc((size_t)n * N_THETA * sizeof *theta);
     u_all = malloc((size_t)n * N_U * sizeof *u_all);
-    if (n <= 0 || theta == NULL || u_all == NULL) {{
+    leaf = malloc((size_t)n * sizeof *leaf);
+    if (n <= 0 || theta == NULL || u_all == NULL || leaf == NULL) {{
         fprintf(stderr, "bad n or out of memory\n");
         return 2;
     }}
@@ -104,19 +169,19 @@ int main(int argc, char **argv)
     fclose(f);
     for (i = 0; i < n; ++i) {{
         {name}_evaluate(&theta[i * N_THETA], &u_all[i * N_U]);
+        leaf[i] = {name}_locate(&theta[i * N_THETA]);
+    }}
+    for (kind = 0; kind < KINDS; ++kind) {{
+        best[kind] = -1.0;
     }}
     for (r = 0; r < repeats; ++r) {{
-        double start = seconds(), elapsed;
-        for (i = 0, j = 0; i < evaluations; ++i) {{
-            checksum += {name}_evaluate(&theta[j * N_THETA], u);
-            checksum += u[0];
-            if (++j == n) {{
-                j = 0;
+        for (kind = 0; kind < KINDS; ++kind) {{
+            double start = seconds(), elapsed;
+            checksum += run(kind, theta, leaf, n, evaluations);
+            elapsed = seconds() - start;
+            if (best[kind] < 0.0 || elapsed < best[kind]) {{
+                best[kind] = elapsed;
             }}
-        }}
-        elapsed = seconds() - start;
-        if (best < 0.0 || elapsed < best) {{
-            best = elapsed;
         }}
     }}
     f = fopen(argv[5], "wb");
@@ -124,12 +189,17 @@ int main(int argc, char **argv)
         fprintf(stderr, "cannot write %s\n", argv[5]);
         return 2;
     }}
-    printf("%.6f %.17g\n", 1e9 * best / (double)evaluations, checksum);
+    for (kind = 0; kind < KINDS; ++kind) {{
+        printf("%.6f ", 1e9 * best[kind] / (double)evaluations);
+    }}
+    printf("%.17g\n", checksum);
     free(theta);
     free(u_all);
+    free(leaf);
     return 0;
 }}
 """
+PARTS = ("evaluate", "walk", "law", "Theta_f", "bound", "loop")
 
 
 def _run(command):
@@ -139,17 +209,22 @@ def _run(command):
     return result.stdout
 
 
-def time_c(folder, name, thetas, nu, build_dir):
-    """(ns per evaluation, u of every theta) of the generated C, measured inside a compiled harness."""
+def compile_harness(folder, name, build_dir):
+    """The harness binary for the generated C in ``folder``."""
     build_dir = Path(build_dir)
     source, binary = build_dir / f"bench_{name}.c", build_dir / f"bench_{name}"
     source.write_text(HARNESS.format(name=name, prefix=name.upper()), encoding="utf-8")
     _run([find_compiler(), *C_FLAGS, "-I", str(folder), "-o", str(binary), str(source), "-lm"])
-    theta_file, u_file = build_dir / f"{name}_theta.bin", build_dir / f"{name}_u.bin"
+    return binary
+
+
+def time_c(binary, thetas, nu, build_dir, evaluations=C_EVALUATIONS):
+    """({part: ns per evaluation}, u of every theta) of the generated C, measured inside the harness."""
+    build_dir = Path(build_dir)
+    theta_file, u_file = build_dir / f"{binary.name}_theta.bin", build_dir / f"{binary.name}_u.bin"
     np.ascontiguousarray(thetas, dtype=np.float64).tofile(theta_file)
-    out = _run([str(binary), str(theta_file), str(len(thetas)), str(C_EVALUATIONS), str(C_REPEATS),
-                str(u_file)])
-    ns = float(out.split()[0])
+    out = _run([str(binary), str(theta_file), str(len(thetas)), str(evaluations), str(C_REPEATS), str(u_file)])
+    ns = dict(zip(PARTS, map(float, out.split()[:len(PARTS)])))
     return ns, np.fromfile(u_file, dtype=np.float64).reshape(len(thetas), nu)
 
 
@@ -273,6 +348,18 @@ def _error(u, u_c, inside):
     return text + (f" ({failed} failed)" if failed else "")
 
 
+def _c_line(ns, depth, n_theta):
+    bound = depth * (n_theta + 1)
+    return (f"evaluate {ns['evaluate']:.1f} ns = walk {ns['walk']:.1f} + law {ns['law']:.1f} + Theta_f "
+            f"{ns['Theta_f']:.1f} (each alone; harness loop {ns['loop']:.1f}); bound kernel ({bound} "
+            f"multiply-adds) {ns['bound']:.1f} ns, evaluate / bound = {ns['evaluate'] / ns['bound']:.2f}")
+
+
+def _formula_bytes(tree_stats, n_theta, nu, real_size=8):
+    """Bytes of nodes x (n_theta + 1) + laws x n_u x (n_theta + 1) reals (the issue's memory yardstick)."""
+    return real_size * (tree_stats["nodes"] + tree_stats["laws"] * nu) * (n_theta + 1)
+
+
 def benchmark(name, seed, build_dir):
     folder = ROOT / "generated" / name
     manifest = read_manifest(folder)
@@ -284,9 +371,13 @@ def benchmark(name, seed, build_dir):
     lo = np.array([t["min"] for t in manifest["theta"]])
     hi = np.array([t["max"] for t in manifest["theta"]])
     n_theta, nu = len(lo), len(manifest["inputs"])
-    thetas = np.random.default_rng(seed).uniform(lo, hi, size=(POOL, n_theta))
+    rng = np.random.default_rng(seed)
+    thetas = rng.uniform(lo, hi, size=(POOL, n_theta))
+    distinct = rng.uniform(lo, hi, size=(C_EVALUATIONS, n_theta))
 
-    c_ns, u_c = time_c(folder, name, thetas, nu, build_dir)
+    binary = compile_harness(folder, name, build_dir)
+    c_ns, u_c = time_c(binary, thetas, nu, build_dir)
+    c_distinct, _ = time_c(binary, distinct, nu, build_dir)
     status = np.array([module.evaluate(list(theta))[1] for theta in thetas])
     inside = status == module.STATUS_OK
     online = thetas[:ONLINE_CALLS]
@@ -298,30 +389,101 @@ def benchmark(name, seed, build_dir):
         rows.append((label, s, _error(u, u_c[:ONLINE_CALLS], inside[:ONLINE_CALLS])))
 
     depth = manifest["depth"]
-    bound = depth * (n_theta + 1)
+    formula = _formula_bytes(manifest, n_theta, nu)
     print(f"### {name}\n")
     print(f"Tree: depth {depth}, {manifest['nodes']} nodes, {manifest['laws']} laws, "
-          f"{manifest['table_bytes']} table bytes. QP: n_z={problem.n_z}, m={problem.n_constraints}, "
-          f"n_theta={n_theta}. Theta: {POOL} uniform in the box (seed {seed}), {int(inside.sum())} inside "
-          f"Theta_f; online solvers on the first {ONLINE_CALLS}. Bound depth * (n_theta + 1) = {bound} "
-          f"multiply-adds (manifest worst case with the law and the Theta_f check: "
-          f"{manifest['worst_case_multiply_adds']}); the C takes {c_ns / bound:.3f} ns per bound "
-          f"multiply-add.\n")
+          f"{manifest['table_bytes']} table bytes ({manifest['table_bytes'] / formula:.2f} x the {formula} "
+          f"bytes of nodes x (n_theta + 1) + laws x n_u x (n_theta + 1) doubles). QP: n_z={problem.n_z}, "
+          f"m={problem.n_constraints}, n_theta={n_theta}. Theta: {POOL} uniform in the box (seed {seed}), "
+          f"{int(inside.sum())} inside Theta_f; online solvers on the first {ONLINE_CALLS}.\n")
+    print(f"- C, {C_EVALUATIONS:.0e} evaluations cycling over the {POOL} theta: {_c_line(c_ns, depth, n_theta)}")
+    print(f"- C, {C_EVALUATIONS:.0e} distinct theta (no pattern for the branch predictor to learn): "
+          f"{_c_line(c_distinct, depth, n_theta)}\n")
     print("| method | time per evaluation | ratio to generated C | max abs u error vs C (inside Theta_f) |")
     print("|---|---|---|---|")
-    print(f"| generated C (`{name}_evaluate`, {' '.join(C_FLAGS)}) | {c_ns:.1f} ns | 1 | 0 |")
+    print(f"| generated C (`{name}_evaluate`, {' '.join(C_FLAGS)}) | {c_ns['evaluate']:.1f} ns | 1 | 0 |")
     for label, s, err in rows:
-        print(f"| {label} | {_time(s)} | {s * 1e9 / c_ns:,.0f} | {err} |")
+        print(f"| {label} | {_time(s)} | {s * 1e9 / c_ns['evaluate']:,.0f} | {err} |")
     print(flush=True)
+
+
+# -- larger partitions ------------------------------------------------------------------------------
+
+CACHE = ROOT / "benchmarks" / ".cache"
+LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. ~1000 regions
+
+
+def _source_hash(*folders):
+    """sha256 over the Python sources of ``folders`` (a cached partition is stale once they change)."""
+    digest = hashlib.sha256()
+    for folder in folders:
+        for path in sorted(Path(folder).glob("*.py")):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def cached_partition(spec, problem):
+    """(partition, seconds to enumerate it), from benchmarks/.cache/ when the spec and the enumerator
+    are unchanged."""
+    key = f"{spec.name}-{spec_sha256(spec)[:16]}-{_source_hash(ROOT / 'empc' / 'mpqp')}"
+    path = CACHE / f"{key}.pkl"
+    if path.exists():
+        with path.open("rb") as f:
+            return pickle.load(f)
+    start = time.perf_counter()
+    partition = solve_mpqp(problem)
+    result = (partition, time.perf_counter() - start)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as f:
+        pickle.dump(result, f)
+    return result
+
+
+def large(seed, build_dir, horizons):
+    """One row per cart-pole control horizon: partition and tree sizes, build times, C against the bound."""
+    raw = tomllib.loads((ROOT / "examples" / "cartpole_2n.toml").read_text(encoding="utf-8"))
+    print("### Larger partitions: cart-pole (cartpole_2n with longer control horizons)\n")
+    print(f"C: {C_EVALUATIONS:.0e} distinct theta uniform in the box; bound: the kernel of depth x "
+          f"(n_theta + 1) multiply-adds (see the controllers above).\n")
+    print("| control horizon | regions | enumeration (s) | laws | tree build (s) | depth | nodes | table bytes "
+          "| / formula | C evaluate (ns) | bound kernel (ns) | evaluate / bound |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for horizon in horizons:
+        data = copy.deepcopy(raw)
+        data["name"] = f"cartpole_nu{horizon}"
+        data["mpc"]["control_horizon"] = horizon
+        spec = spec_from_dict(data)
+        problem = build_mpqp(spec)
+        partition, enumeration = cached_partition(spec, problem)
+        start = time.perf_counter()
+        tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
+                          spec.mpc.input_max)
+        build = time.perf_counter() - start
+        folder = Path(build_dir) / spec.name
+        folder.mkdir()
+        for file_name, content in render(spec, tree, kalman_filter(spec), targets=("c",)).items():
+            (folder / file_name).write_bytes(content)
+        thetas = np.random.default_rng(seed).uniform(problem.lb, problem.ub, size=(C_EVALUATIONS, problem.n_theta))
+        ns, _ = time_c(compile_harness(folder, spec.name, build_dir), thetas, spec.nu, build_dir)
+        stats = tree.stats()
+        formula = _formula_bytes(stats, problem.n_theta, spec.nu)
+        print(f"| {horizon} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | "
+              f"{stats['depth']} | {stats['nodes']} | {stats['table_bytes']} | {stats['table_bytes'] / formula:.2f} "
+              f"| {ns['evaluate']:.1f} | {ns['bound']:.1f} | {ns['evaluate'] / ns['bound']:.2f} |", flush=True)
+    print()
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--horizons", type=int, nargs="*", default=list(LARGE_HORIZONS),
+                        help="cart-pole control horizons of the larger partitions (none: skip them)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="empc_bench_") as build_dir:
         for name in CONTROLLERS:
             benchmark(name, args.seed, build_dir)
+        if args.horizons:
+            large(args.seed, build_dir, args.horizons)
 
 
 if __name__ == "__main__":

@@ -346,12 +346,21 @@ def _common_context(spec, tree, kf, spec_hash) -> dict:
         "n_nodes": str(tree.n_nodes),
         "n_laws": str(tree.n_laws),
         "n_feasible": str(len(tree.feasible_e)),
+        "n_bounds": str(int(tree.feasible_bounds.sum())),
+        "n_facets": str(int((~tree.feasible_bounds).sum())),
         "depth": str(tree.depth),
         "root": str(int(tree.root)),
         "status_ok": str(STATUS_OK),
         "status_outside": str(STATUS_OUTSIDE),
         "status_invalid": str(STATUS_INVALID),
     }
+
+
+def _bounds(tree):
+    """Theta_f's rows with one coefficient: (index j, coefficient c, offset e) of c theta_j <= e."""
+    E = np.asarray(tree.feasible_E, float)[tree.feasible_bounds]
+    j = np.argmax(E != 0, axis=1)
+    return j, E[np.arange(len(E)), j], np.asarray(tree.feasible_e, float)[tree.feasible_bounds]
 
 
 def _python_tables(tree, kf) -> dict:
@@ -367,8 +376,9 @@ def _python_tables(tree, kf) -> dict:
         "node_right": [str(int(v)) for v in tree.node_right],
         "law_F": laws,
         "law_g": rows(tree.law_g),
-        "feasible_E": rows(np.asarray(tree.feasible_E, float).reshape(-1, tree.n_theta)),
-        "feasible_e": [_double(v) for v in tree.feasible_e],
+        "bounds": [_tuple([str(j), _double(c), _double(e)]) for j, c, e in zip(*_bounds(tree))],
+        "facet_E": rows(np.asarray(tree.feasible_E[~tree.feasible_bounds], float).reshape(-1, tree.n_theta)),
+        "facet_e": [_double(v) for v in tree.feasible_e[~tree.feasible_bounds]],
         "u_min": _tuple(_python_bound(v) for v in tree.u_min),
         "u_max": _tuple(_python_bound(v) for v in tree.u_max),
         "u_rest": _tuple(_double(v) for v in _u_rest(tree)),
@@ -403,8 +413,11 @@ def _c_tables(tree, kf, real) -> dict:
         "node_right": ints(tree.node_right),
         "law_F": rows(law_F),
         "law_g": rows(tree.law_g),
-        "feasible_E": rows(np.asarray(tree.feasible_E, float).reshape(-1, tree.n_theta)),
-        "feasible_e": rows(np.asarray(tree.feasible_e, float).reshape(-1, 1)),
+        "bound_index": ints(_bounds(tree)[0]),
+        "bound_coef": rows(_bounds(tree)[1].reshape(-1, 1)),
+        "bound_e": rows(_bounds(tree)[2].reshape(-1, 1)),
+        "facet_E": rows(np.asarray(tree.feasible_E[~tree.feasible_bounds], float).reshape(-1, tree.n_theta)),
+        "facet_e": rows(np.asarray(tree.feasible_e[~tree.feasible_bounds], float).reshape(-1, 1)),
         "u_min": ", ".join(_c_bound(v, number) for v in tree.u_min),
         "u_max": ", ".join(_c_bound(v, number) for v in tree.u_max),
         "u_rest": ", ".join(number(v) for v in _u_rest(tree)),

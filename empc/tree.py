@@ -1,9 +1,10 @@
 """The point-location binary search tree of an explicit law (Tøndel, Johansen and Bemporad 2003,
 "Evaluation of piecewise affine control via binary search tree", Automatica 39).
 
-Internal nodes test a hyperplane ``a'theta <= b`` (go left if true, right otherwise) taken from the
-facets of the critical regions; leaves are the distinct first-input laws ``u0 = F theta + g``, so the
-regions that share a law share a leaf.
+Internal nodes test a hyperplane ``a'theta <= b`` (go left if true, right otherwise); leaves are the
+distinct first-input laws ``u0 = F theta + g``, so the regions that share a law share a leaf. Any
+hyperplane is a valid test, not only a region facet: a region it cuts goes to both children, and the
+tree is exact as long as every leaf's cell meets the regions of one law only.
 
 Construction. Everything is decided in the parameter space scaled to the box, t = (theta - c) / s in
 [-1, 1]^n, where the absolute tolerances of :mod:`empc.tolerances` apply.
@@ -12,35 +13,39 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    their coefficients on t, [F s, F c + g], agree to ``tol.SAME_LAW`` times the larger max-abs
    coefficient of the two; equal laws are merged (connected components of the pairs a k-d tree finds),
    labels are numbered by first region and keep that region's law.
-2. Hyperplanes. All facets of all regions, unit-normal in t, duplicates merged in either orientation
-   when normals and offsets agree to ``tol.SAME_HYPERPLANE``.
-3. Sides. Each region, clipped to the box, is given by its vertices (``HalfspaceIntersection`` from its
-   Chebyshev centre). It lies left of a hyperplane when no vertex is more than ``tol.REDUNDANCY`` to
-   the right (the hyperplane is redundant for it), right when none is more than that to the left, and
-   on both sides otherwise. The ball about the vertices' mean through the farthest vertex settles a
-   pair without the vertices when it does not meet the hyperplane.
-4. Splitting (Tøndel's criteria). At a node holding regions S, a hyperplane sends the regions with a
-   part on its left to the left child and those with a part on its right to the right child (a region
-   it cuts goes to both). Admissible are the hyperplanes that leave each child fewer regions than S;
-   the one chosen minimises the larger number of distinct laws of the two children, then their sum,
-   then the larger and the summed number of regions. A hyperplane not admissible at a node is not
-   admissible below it, so a node passes only its admissible candidates on. A node whose regions share
-   one law is a leaf.
-5. Exact cells. Side sets, intersected along a path, over-approximate the regions that meet a node's
-   cell (box and path half-spaces). Each child keeps only the regions whose part in its cell holds a
-   ball of radius > ``tol.REDUNDANCY``: the parent's ball of a region is kept while it lies far
-   enough on the child's side, otherwise an LP (DAQP, or HiGHS near 0) decides and gives a new ball.
-   This halves the cart-pole trees.
-6. Fallback. When no candidate is admissible (overlapping regions, which a partition should not have,
-   or regions that no single facet separates), the cell is cut along the facets of its smallest
-   region r; once all of them are on the path, the cell lies in r and is r's leaf (r wins overlaps).
+2. Parts. A node holds the regions that meet its cell (box and path half-spaces) and, for each, the
+   vertices of its part in the cell (``HalfspaceIntersection``): the regions' own vertices at the
+   root, recomputed for a part the node's hyperplane cuts. A part lies left of a hyperplane when no
+   vertex is more than ``tol.REDUNDANCY`` to its right, right when none is more than that to the
+   left, on both sides otherwise.
+3. Splitting. A node sweeps the offset b along a set of normals a (the facet normals of its regions,
+   the axes, the principal axes of the regions' Chebyshev centres): the sides change only where b
+   passes a vertex extent of a part, so the candidates are the midpoints between consecutive extents
+   and sample points (the facet hyperplanes are among them). Admissible are the hyperplanes that
+   leave each child fewer regions than the node. The cost weighs volume: with ``_SAMPLES`` points
+   drawn uniformly in the box (each labelled with its region's law), a split is scored by the sum
+   over the children of N H + ``_LAW_WEIGHT`` L log2 L, N H the points' law entropy times their number
+   and L the child's number of laws; that is about the expected depth below the node for a uniformly
+   drawn theta, counting each law as at least ``_LAW_WEIGHT`` points. In cells with fewer than
+   ``_MIN_POINTS`` points, where volume no longer tells the splits apart, the depth decides (Tøndel's
+   criteria): the larger number of laws of the two children, then of regions, then their sums. On the
+   cart-pole laws (against facet hyperplanes scored on whole regions) the clipped parts take the
+   worst depth from 33 to 19 and the volume weights the expected one from 7.6 to 2.1 tests; the best
+   offset mostly lands on a facet (all but 5 of the 340 nodes). A node whose regions share one law is
+   a leaf.
+4. Exact cells. The side sets over-approximate the regions that meet a child's cell only by parts
+   thinner than the tolerance; each child keeps the regions whose part in its cell holds a ball of
+   radius > ``tol.REDUNDANCY``: the parent's ball of a region is kept while it lies far enough on the
+   child's side, otherwise an LP (DAQP, or HiGHS near 0) decides and gives a new ball, the interior
+   point for the part's vertices.
+5. Fallback. When no hyperplane is admissible (overlapping regions, which a partition should not have),
+   the cell is cut along the facets of its smallest region r; once all of them are on the path, the
+   cell lies in r and is r's leaf (r wins overlaps).
 
-Scale. Side tests are vectorised over (candidate, region) blocks of at most ``_BLOCK`` entries; the
-(hyperplane, region) pairs the balls leave open are decided once up front when there are at most
-``_PAIR_CACHE`` pairs, else at each node. A node scores at most ``_MAX_CANDIDATES`` hyperplanes (a
-deterministic sample of its candidates beyond that; the rest pass on untested). LPs are solved only
-for regions whose ball fails, so per node, not per (region, hyperplane). The table-size budget is
-checked before building (against the smallest tree possible, n_laws - 1 nodes) and at every node.
+Scale. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals (a deterministic sample beyond); sweeps
+are vectorised over blocks of at most ``_BLOCK`` entries. LPs are solved only for regions whose ball
+fails, vertices only for the parts a hyperplane cuts. The table-size budget is checked before building
+(against the smallest tree possible, n_laws - 1 nodes) and at every node.
 """
 
 from __future__ import annotations
@@ -57,17 +62,29 @@ from . import tolerances as tol
 from .errors import BudgetError
 from .mpqp.polytope import LPCounter
 
-#: At most this many candidate hyperplanes are scored at one node (a deterministic sample beyond).
-_MAX_CANDIDATES = 2048
+#: At most this many facet normals are swept at one node (a deterministic sample beyond).
+_MAX_DIRECTIONS = 2048
 
-#: Entries of one (candidate x region) or (pair x vertex) block in the vectorised side tests.
+#: Sample points, uniform in the box, that weigh the splits by the volume of each law.
+_SAMPLES = 4096
+
+#: Nearest Chebyshev centres searched for the region of a sample point.
+_NEAREST = 8
+
+#: Weight, in sample points, of one law in a child in the split cost (laws the points miss).
+_LAW_WEIGHT = 16.0
+
+#: Splits weigh laws by their sample points in cells with at least this many points.
+_MIN_POINTS = 128
+
+#: Entries of one (direction x vertex) or (direction x threshold) block in the vectorised sweeps.
 _BLOCK = 1 << 21
 
 #: An LP radius from DAQP (accurate to about 1e-7) this close to 0 is re-decided by HiGHS.
 _LP_DOUBT = 1e2 * tol.MIN_RADIUS
 
-#: Decide the (hyperplane, region) sides up front when there are at most this many pairs.
-_PAIR_CACHE = 10_000_000
+#: A half-space is a facet of a region's part in a cell when a vertex is this close to it.
+_TIGHT = 1e-7
 
 #: Bytes of one child index in the C tables (int32).
 _INDEX_BYTES = 4
@@ -176,15 +193,25 @@ class Tree:
                     level[child] = level[i] + 1
         return int(level.max(initial=0))
 
+    @cached_property
+    def feasible_bounds(self) -> np.ndarray:
+        """Which rows of Theta_f's H-representation have one nonzero coefficient (bounds on one
+        entry of theta; the evaluators test them as c theta_j <= e, the others as rows)."""
+        return np.count_nonzero(self.feasible_E, axis=1) == 1
+
     def table_bytes(self, real_size: int = 8) -> int:
-        """Bytes of the tables the C code stores: reals node_a, node_b, law_F, law_g, feasible_E,
-        feasible_e, u_min, u_max (``real_size`` bytes each) and int32 node_left, node_right.
-        ``root`` is a single constant, not a table."""
-        return _table_bytes(self.n_nodes, self.n_laws, self.nu, self.n_theta, len(self.feasible_e), real_size)
+        """Bytes of the tables the C code stores: reals node_a, node_b, law_F, law_g, u_min, u_max, the
+        Theta_f rows (a coefficient and an offset per bound, n_theta + 1 per other row; ``real_size``
+        bytes each) and int32 node_left, node_right and bound indices. ``root`` is a single constant,
+        not a table."""
+        bounds = int(self.feasible_bounds.sum())
+        return _table_bytes(self.n_nodes, self.n_laws, self.nu, self.n_theta, bounds,
+                            len(self.feasible_e) - bounds, real_size)
 
     def worst_case_multiply_adds(self) -> int:
         """Multiply-adds of one evaluation at worst: the tree walk, the Theta_f test, the law."""
-        return (self.depth + len(self.feasible_e) + self.nu) * self.n_theta
+        bounds = int(self.feasible_bounds.sum())
+        return (self.depth + len(self.feasible_e) - bounds + self.nu) * self.n_theta + bounds
 
     def stats(self) -> dict:
         return {"depth": self.depth, "nodes": self.n_nodes, "laws": self.n_laws,
@@ -221,9 +248,9 @@ class Tree:
                 f"{len(self.region_law)} regions, {self.table_bytes()} bytes)")
 
 
-def _table_bytes(n_nodes, n_laws, nu, n_theta, n_f, real_size):
-    reals = n_nodes * (n_theta + 1) + n_laws * nu * (n_theta + 1) + n_f * (n_theta + 1) + 2 * nu
-    return real_size * reals + _INDEX_BYTES * 2 * n_nodes
+def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size):
+    reals = n_nodes * (n_theta + 1) + n_laws * nu * (n_theta + 1) + n_facets * (n_theta + 1) + 2 * n_bounds + 2 * nu
+    return real_size * reals + _INDEX_BYTES * (2 * n_nodes + n_bounds)
 
 
 def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_bytes=None,
@@ -273,8 +300,10 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
     labels, first = _merge_laws(F, g, c, s)
     n_laws = len(first)
 
+    n_bounds = int(np.sum(np.count_nonzero(Ef, axis=1) == 1))
+
     def budget(n_nodes):
-        size = _table_bytes(n_nodes, n_laws, nu, n, len(ef), real_size)
+        size = _table_bytes(n_nodes, n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size)
         if max_table_bytes is not None and size > max_table_bytes:
             raise BudgetError(f"tree would need {size} bytes > max_table_bytes = {max_table_bytes}; "
                               f"shrink the parameter box or raise codegen.max_table_bytes")
@@ -393,7 +422,7 @@ class _Nodes:
 
 
 class _Builder:
-    """Tøndel's construction over the regions' vertex sets (module docstring)."""
+    """The construction over the regions' vertex sets (module docstring)."""
 
     def __init__(self, regions, labels, budget, c, s):
         self.labels = labels
@@ -417,86 +446,23 @@ class _Builder:
         row_sign = np.sign(np.einsum("ij,ij->i", rows, self.A[row_plane]))     # +1: region on the left
         ends = np.cumsum([len(h) for h in self.h])
         self.facets = list(zip(np.split(row_plane, ends[:-1]), np.split(row_sign, ends[:-1])))
-        self.V = np.vstack(vertices)
-        self.v_count = np.array([len(V) for V in vertices])
-        self.v_start = np.concatenate([[0], np.cumsum(self.v_count)[:-1]])
-        self.mean = np.stack([V.mean(axis=0) for V in vertices])          # a ball about the mean of
-        self.reach = np.array([np.max(np.linalg.norm(V - m, axis=1))      # each region's vertices holds it
-                               for V, m in zip(vertices, self.mean)])
-        self._near_pairs()
+        self.vertices = vertices
+        self.points = self.rng.uniform(-1.0, 1.0, (_SAMPLES, self.n))
+        self.point_law = self._point_laws()
 
-    # -- sides of regions --------------------------------------------------------------------------
-
-    def _shortcut(self, hyper, S, slack):
-        """(d, left, right): the ball around each region's vertex mean through its farthest vertex
-        puts region S[k] left / right of hyperplane hyper[i] to tol.REDUNDANCY - slack."""
-        d = self.A[hyper] @ self.mean[S].T - self.b[hyper][:, None]
-        rho = self.reach[S] + slack
-        left = d + rho <= tol.REDUNDANCY
-        right = (d - rho >= -tol.REDUNDANCY) & ~left
-        return d, left, right
-
-    def _near_pairs(self):
-        """The (hyperplane, region) pairs the ball test leaves open (with some slack, so a superset of
-        those any node asks for), decided once from the vertices: sorted keys hyperplane * R + region
-        and codes 1 left, 2 right, 3 both."""
-        R = len(self.labels)
-        keys, codes = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int8)]
-        if len(self.b) * R > _PAIR_CACHE:                     # too many to keep: decide at each node
-            self.near_key, self.near_code = keys[0], codes[0]
-            return
-        everything = np.arange(R)
-        step = max(1, _BLOCK // R)
-        for start in range(0, len(self.b), step):
-            hyper = np.arange(start, min(start + step, len(self.b)))
-            _, left, right = self._shortcut(hyper, everything, tol.REDUNDANCY)
-            ci, si = np.nonzero(~(left | right))
-            keys.append(hyper[ci] * R + si)
-            codes.append(self._codes(hyper[ci], si))
-        self.near_key = np.concatenate(keys)
-        self.near_code = np.concatenate(codes)
-
-    def _codes(self, hyper, region):
-        most, least = self._extent(hyper, region)
-        left = most <= tol.REDUNDANCY
-        right = (least >= -tol.REDUNDANCY) & ~left
-        return np.where(left, 1, np.where(right, 2, 3)).astype(np.int8)
-
-    def _sides(self, hyper, S):
-        """(inL, inR): region S[k] has a part more than tol.REDUNDANCY left / right of hyperplane hyper[i]."""
-        _, left, right = self._shortcut(hyper, S, 0.0)
-        ci, si = np.nonzero(~(left | right))
-        if len(ci):
-            keys = hyper[ci] * len(self.labels) + S[si]
-            code = np.zeros(len(keys), dtype=np.int8)
-            if len(self.near_key):
-                at = np.minimum(np.searchsorted(self.near_key, keys), len(self.near_key) - 1)
-                code = np.where(self.near_key[at] == keys, self.near_code[at], 0)
-            missing = code == 0                               # not kept, or open only by rounding
-            if np.any(missing):
-                code[missing] = self._codes(hyper[ci[missing]], S[si[missing]])
-            left[ci, si] = code == 1
-            right[ci, si] = code == 2
-        return ~right, ~left
-
-    def _extent(self, hyper, region):
-        """Largest and smallest A[hyper[p]] v - b[hyper[p]] over the vertices v of region[p]."""
-        most, least = np.empty(len(hyper)), np.empty(len(hyper))
-        if not len(hyper):
-            return most, least
-        order = np.argsort(region, kind="stable")              # pairs of one region together
-        hyper, region = hyper[order], region[order]
-        starts = np.flatnonzero(np.diff(region, prepend=-1))
-        bounds = np.append(starts, len(region))
-        for a, z in zip(bounds[:-1], bounds[1:]):
-            r = region[a]
-            V = self.V[self.v_start[r]:self.v_start[r] + self.v_count[r]]
-            for p in range(a, z, max(1, _BLOCK // len(V))):
-                q = min(z, p + max(1, _BLOCK // len(V)))
-                values = self.A[hyper[p:q]] @ V.T - self.b[hyper[p:q], None]
-                most[order[p:q]] = values.max(axis=1)
-                least[order[p:q]] = values.min(axis=1)
-        return most, least
+    def _point_laws(self):
+        """The law at each sample point: of the region among its _NEAREST nearest Chebyshev centres it
+        lies deepest in, -1 outside them all (outside Theta_f, or a rare miss near a boundary)."""
+        k = min(_NEAREST, len(self.G))
+        near = cKDTree(self.cheb).query(self.points, k=k)[1].reshape(len(self.points), k)
+        depth = np.full(near.shape, np.inf)
+        for r in np.unique(near):
+            at = near == r
+            rows = np.flatnonzero(at.any(axis=1))
+            depth[at] = np.max(self.G[r] @ self.points[rows].T - self.h[r][:, None], axis=0)
+        best = np.argmin(depth, axis=1)
+        inside = depth[np.arange(len(near)), best] <= tol.LOCATE
+        return np.where(inside, self.labels[near[np.arange(len(near)), best]], -1)
 
     # -- the tree ----------------------------------------------------------------------------------
 
@@ -506,57 +472,76 @@ class _Builder:
         root = [0]
         depth = np.min(self.hb[:, None] - self.Gb @ self.cheb.T, axis=0)
         # (the parent's child slot as list and index, regions, a ball (centre, radius) in each region's
-        # part of the cell, candidate hyperplanes, path of (hyperplane, side))
-        stack = [(root, 0, np.arange(len(self.labels)), self.cheb, np.minimum(self.radius, depth),
-                  np.arange(len(self.b)), ())]
+        # part of the cell, path of (normal, offset, side, facet hyperplane or -1))
+        everything = np.arange(len(self.labels))
+        stack = [(root, 0, everything, self.cheb, np.minimum(self.radius, depth), list(self.vertices),
+                  np.flatnonzero(self.point_law >= 0), ())]
         while stack:
-            slot, index, S, W, rho, cands, path = stack.pop()
+            slot, index, S, W, rho, V, X, path = stack.pop()
             if path:
-                S, W, rho = self._meeting_cell(S, W, rho, path)
+                S, W, rho, V = self._meeting_cell(S, W, rho, V, path)
                 laws = np.unique(self.labels[S])
                 if len(laws) < 2:         # one law; or none, a cell that meets no region: keep the default
                     if len(laws):
                         slot[index] = -(int(laws[0]) + 1)
                     continue
-            split = self._best(S, cands)
+                V = self._clip(S, W, V, path)
+            split = self._best(S, V, X)
             if split is None:
-                split = self._facet_split(S, path)
+                split = self._facet_split(S, V, path)
                 if isinstance(split, int):
                     slot[index] = split
                     continue
-            j, cands, inL, inR = split
-            node = nodes.add(self.A[j], self.b[j])
+            a, b, j, inL, inR = split
+            node = nodes.add(a, b)
             self.budget(len(nodes))
             slot[index] = node
             children = []
+            left = self.points[X] @ a <= b
             for side, inside in ((0, inL), (1, inR)):
                 child_slot = nodes.left if side == 0 else nodes.right
                 laws = np.unique(self.labels[S[inside]])
                 child_slot[node] = -(int(laws[0]) + 1)       # final unless the child is split further
                 if len(laws) > 1:
-                    children.append((child_slot, node, S[inside], W[inside], rho[inside], cands,
-                                     path + ((j, side),)))
+                    children.append((child_slot, node, S[inside], W[inside], rho[inside],
+                                     [V[k] for k in np.flatnonzero(inside)], X[left != side],
+                                     path + ((a, b, side, j),)))
             stack.extend(reversed(children))                  # left subtree first: pre-order
         return nodes, root[0]
 
-    def _meeting_cell(self, S, W, rho, path):
+    def _meeting_cell(self, S, W, rho, V, path):
         """The regions of S whose part in the node's cell (the box and the half-spaces on its path)
-        holds a ball of radius > tol.REDUNDANCY, with such balls (W, rho). The parent's ball of a
-        region still serves if it reaches far enough into the side of the last hyperplane; otherwise
-        an LP decides."""
-        j, side = path[-1]
-        sign = 1 - 2 * side                                   # the side is sign * (A_j t - b_j) <= 0
-        rho = np.minimum(rho, sign * (self.b[j] - W @ self.A[j]))
+        holds a ball of radius > tol.REDUNDANCY, with such balls (W, rho) and their parent's vertex
+        sets (V). The parent's ball of a region still serves if it reaches far enough into the side of
+        the last hyperplane; otherwise an LP decides."""
+        a, b, side, _ = path[-1]
+        sign = 1 - 2 * side                                   # the side is sign * (a't - b) <= 0
+        rho = np.minimum(rho, sign * (b - W @ a))
         doubtful = np.flatnonzero(rho <= tol.REDUNDANCY)
         if len(doubtful):
             W = W.copy()
-            Gc = np.vstack([self.Gb] + [(1 - 2 * s) * self.A[i][None] for i, s in path])
-            hc = np.concatenate([self.hb] + [[(1 - 2 * s) * self.b[i]] for i, s in path])
+            G, h = _cell(self.Gb, self.hb, path)
             for k in doubtful:
                 r = S[k]
-                W[k], rho[k] = self._ball(np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc]))
-        keep = rho > tol.REDUNDANCY
-        return S[keep], W[keep], rho[keep]
+                W[k], rho[k] = self._ball(np.vstack([self.G[r], G]), np.concatenate([self.h[r], h]))
+        keep = np.flatnonzero(rho > tol.REDUNDANCY)
+        return S[keep], W[keep], rho[keep], [V[k] for k in keep]
+
+    def _clip(self, S, W, V, path):
+        """The vertex sets of the regions' parts in the cell, from those in the parent's cell V: a part
+        the last hyperplane cuts is recomputed from the facets of the parent's part and that
+        hyperplane (W: points inside the parts)."""
+        a, b, side, _ = path[-1]
+        sign = 1 - 2 * side
+        Gc, hc = _cell(self.Gb, self.hb, path)
+        V = list(V)
+        for k, r in enumerate(S):
+            if np.max(sign * (V[k] @ a - b)) > tol.REDUNDANCY:
+                G, h = np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc])
+                facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
+                facet[-1] = True
+                V[k] = _vertices(self.lp, G[facet], h[facet], W[k])
+        return V
 
     def _ball(self, G, h):
         """The largest ball in {G t <= h} (unit-norm rows): centre and radius, capped at 1, negative by
@@ -569,62 +554,148 @@ class _Builder:
             x = self.lp.solve(c, A, h, upper=1.0, exact=True)
         return (np.zeros(n), -np.inf) if x is None else (x[:n], float(x[n]))
 
-    def _best(self, S, cands):
-        """Best admissible candidate for the regions S: (j, admissible candidates except j, inL, inR),
-        or None. Candidates beyond _MAX_CANDIDATES are passed on untested."""
-        untested = np.zeros(0, dtype=np.int64)
-        if len(cands) > _MAX_CANDIDATES:
-            pick = np.zeros(len(cands), dtype=bool)
-            pick[self.rng.choice(len(cands), _MAX_CANDIDATES, replace=False)] = True
-            cands, untested = cands[pick], cands[~pick]
-        _, law = np.unique(self.labels[S], return_inverse=True)
-        n_laws = law.max() + 1
-        step = max(1, _BLOCK // max(len(S), n_laws))
-        keep, best, best_key = [], None, None
-        for start in range(0, len(cands), step):
-            block = cands[start:start + step]
-            inL, inR = self._sides(block, S)
-            nL, nR = inL.sum(axis=1), inR.sum(axis=1)
-            ok = (nL < len(S)) & (nR < len(S))
-            keep.append(block[ok])
-            if not np.any(ok):
-                continue
-            block, inL, inR, nL, nR = block[ok], inL[ok], inR[ok], nL[ok], nR[ok]
-            lawsL, lawsR = _count_laws(inL, law, n_laws), _count_laws(inR, law, n_laws)
-            keys = (np.maximum(lawsL, lawsR), lawsL + lawsR, np.maximum(nL, nR), nL + nR)
-            i = np.lexsort(keys[::-1])[0]
-            key = tuple(int(k[i]) for k in keys)
-            if best_key is None or key < best_key:
-                best_key, best = key, (block[i], inL[i], inR[i])
+    # -- splits ------------------------------------------------------------------------------------
+
+    def _extents(self, D, V):
+        """(lo, hi), each (len(D), len(V)): the smallest and largest D[i]'v over the vertices v in V[k]."""
+        counts = np.array([len(v) for v in V])
+        seg = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        V = np.vstack(V)
+        lo, hi = np.empty((len(D), len(seg))), np.empty((len(D), len(seg)))
+        step = max(1, _BLOCK // len(V))
+        for i in range(0, len(D), step):
+            P = V @ D[i:i + step].T
+            lo[i:i + step] = np.minimum.reduceat(P, seg, axis=0).T
+            hi[i:i + step] = np.maximum.reduceat(P, seg, axis=0).T
+        return lo, hi
+
+    def _directions(self, S):
+        """Normals to sweep at a node of regions S: the facet normals of S (a deterministic sample of
+        _MAX_DIRECTIONS beyond that), the axes and the principal axes of the regions' centres."""
+        planes = np.unique(np.concatenate([self.facets[r][0] for r in S]))
+        if len(planes) > _MAX_DIRECTIONS:
+            planes = np.sort(self.rng.choice(planes, _MAX_DIRECTIONS, replace=False))
+        centres = self.cheb[S] - self.cheb[S].mean(axis=0)
+        principal = np.linalg.svd(centres, full_matrices=False)[2]
+        principal *= np.where(principal[np.arange(len(principal)), np.argmax(np.abs(principal), axis=1)] < 0,
+                              -1.0, 1.0)[:, None]
+        return np.vstack([self.A[planes], np.eye(self.n), principal])
+
+    def _best(self, S, V, X):
+        """The admissible hyperplane a't = b that best splits the regions S, with sample points X in
+        the cell (module docstring): (a, b, -1, inL, inR), or None."""
+        laws, law = np.unique(self.labels[S], return_inverse=True)
+        n_laws = len(laws)
+        X = X[np.isin(self.point_law[X], laws)]               # points of the cell's laws
+        point_law = np.searchsorted(laws, self.point_law[X])
+        D = self._directions(S)
+        best_key, best = None, None
+        step = max(1, _BLOCK // (2 * (len(S) + n_laws) + len(X)))
+        for i in range(0, len(D), step):
+            lo, hi = self._extents(D[i:i + step], V)
+            found = _sweep(lo, hi, law, n_laws, D[i:i + step] @ self.points[X].T, point_law)
+            if found is not None and (best_key is None or found[0] < best_key):
+                best_key, best = found[0], (D[i + found[1]], found[2])
         if best is None:
             return None
-        admissible = np.concatenate(keep + [untested])
-        return best[0], admissible[admissible != best[0]], best[1], best[2]
+        a, b = best
+        lo, hi = self._extents(a[None], V)
+        inL, inR = _sides(lo[0], hi[0], b)
+        if inL.all() or inR.all():          # rounding in the sweep; not seen
+            return None
+        return a, b, -1, inL, inR
 
     # -- fallback ----------------------------------------------------------------------------------
 
-    def _facet_split(self, S, path):
-        """When no candidate leaves both children fewer regions (regions that overlap, which a partition
-        should not have, or that no facet separates): split along a facet of the smallest region r of S
-        with some region beyond it. Each such node adds one of r's facets to the path, so after at most
-        all of them the cell lies in r and becomes r's leaf (r wins any overlap)."""
+    def _facet_split(self, S, V, path):
+        """When no hyperplane leaves both children fewer regions (regions that overlap, which a partition
+        should not have, or that no hyperplane separates): split along a facet of the smallest region r
+        of S with some region beyond it. Each such node adds one of r's facets to the path, so after at
+        most all of them the cell lies in r and becomes r's leaf (r wins any overlap)."""
         r = S[np.argmin(self.radius[S])]
-        on_path = {j for j, _ in path}
+        on_path = {j for _, _, _, j in path}
         planes, signs = self.facets[r]
         for j, sign in zip(planes, signs):
             if j in on_path:
                 continue
-            inL, inR = self._sides(np.array([j]), S)
-            far = inR[0] if sign > 0 else inL[0]
-            if np.any(far):                                   # some other region lies beyond
-                return j, np.zeros(0, dtype=np.int64), inL[0], inR[0]
+            lo, hi = self._extents(self.A[j][None], V)
+            inL, inR = _sides(lo[0], hi[0], self.b[j])
+            if np.any(inR if sign > 0 else inL):              # some other region lies beyond
+                return self.A[j], self.b[j], j, inL, inR
         return -(int(self.labels[r]) + 1)
 
 
-def _count_laws(inside, law, n_laws):
-    """Distinct laws among the regions flagged in each row of ``inside``."""
-    rows, cols = np.nonzero(inside)
-    present = np.zeros((len(inside), n_laws), dtype=bool)
-    present[rows, law[cols]] = True
-    return present.sum(axis=1)
+def _cell(Gb, hb, path):
+    """The half-spaces G t <= h of a cell: the box Gb t <= hb and the sides on its path."""
+    return (np.vstack([Gb] + [(1 - 2 * s) * a[None] for a, _, s, _ in path]),
+            np.concatenate([hb] + [[(1 - 2 * s) * b] for _, b, s, _ in path]))
 
+
+def _sides(lo, hi, b):
+    """(inL, inR): a region with vertex extents [lo, hi] along a hyperplane's normal has a part more
+    than tol.REDUNDANCY left / right of a't = b (one thinner than that counts as left)."""
+    inR = hi - tol.REDUNDANCY > b
+    return (lo + tol.REDUNDANCY < b) | ~inR, inR
+
+
+def _sweep(lo, hi, law, n_laws, x, x_law):
+    """The best offset along each of m normals for k regions with vertex extents lo, hi (m, k) and
+    law labels ``law`` (k,), and sample points with projections x (m, p) and law labels x_law (p,):
+    (key, row, b) of the best, or None when no offset is admissible.
+
+    A region is on the left of a't = b for b > lo + tol.REDUNDANCY, on the right for b < hi -
+    tol.REDUNDANCY, a law where one of its regions is. Candidates b are the midpoints between
+    consecutive thresholds and points; admissible are those with fewer than k regions on each side.
+    Key: the cost sum over sides of N H + _LAW_WEIGHT L log2 L, N H the points' law entropy times
+    their number and L the side's number of laws (the expected depth of the subtrees, for points
+    drawn uniformly and for laws without points); then the larger number of laws, of regions, the
+    summed number of regions and the widest gap."""
+    m, k = lo.shape
+    p = x.shape[1]
+    enter, leave = lo + tol.REDUNDANCY, hi - tol.REDUNDANCY
+    by_law = np.argsort(law, kind="stable")
+    starts = np.flatnonzero(np.diff(law[by_law], prepend=-1))
+    # entropy increments f(c + 1) - f(c), f(c) = c log2 c, of each point's law count on the left
+    # (c its rank among its law's points along the normal) and on the right
+    order = np.argsort(x, axis=1, kind="stable")
+    x_sorted = np.take_along_axis(x, order, axis=1)
+    count = np.bincount(x_law, minlength=n_laws)
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    grouped = np.argsort(x_law[order] * p + np.arange(p), axis=1)     # by law, then along the normal
+    rank = np.empty((m, p), dtype=np.int64)
+    np.put_along_axis(rank, grouped, np.arange(p) - np.repeat(first, count), axis=1)
+    c_left = count[x_law[order]]
+    gain_left = _xlog2x(rank + 1) - _xlog2x(rank)
+    gain_right = _xlog2x(c_left - rank) - _xlog2x(c_left - rank - 1)
+    points = np.hstack([enter, leave, np.minimum.reduceat(enter[:, by_law], starts, axis=1),
+                        np.maximum.reduceat(leave[:, by_law], starts, axis=1), x_sorted])
+    kind = np.repeat(np.arange(5), [k, k, n_laws, n_laws, p])
+    weight_left = np.hstack([np.zeros((m, 2 * k + 2 * n_laws)), gain_left])
+    weight_right = np.hstack([np.zeros((m, 2 * k + 2 * n_laws)), gain_right])
+    order = np.argsort(points, axis=1, kind="stable")
+    points = np.take_along_axis(points, order, axis=1)
+    count = [np.cumsum(kind[order] == t, axis=1)[:, :-1] for t in range(5)]
+    nL, nR, lawsL, lawsR, pL = count[0], k - count[1], count[2], n_laws - count[3], count[4]
+    fL = np.cumsum(np.take_along_axis(weight_left, order, axis=1), axis=1)[:, :-1]
+    fR = weight_right.sum(axis=1, keepdims=True) - np.cumsum(np.take_along_axis(weight_right, order, axis=1),
+                                                             axis=1)[:, :-1]
+    cost = (_xlog2x(pL) - fL + _xlog2x(p - pL) - fR
+            + _LAW_WEIGHT * (_xlog2x(lawsL) + _xlog2x(lawsR)))
+    most = np.maximum(lawsL, lawsR)
+    gap = np.diff(points, axis=1)
+    ok = (gap > 0) & (nL < k) & (nR < k)
+    if not np.any(ok):
+        return None
+    rows, cols = np.nonzero(ok)
+    keys = [np.round(cost[ok], 9) if p >= _MIN_POINTS else np.zeros(ok.sum()), most[ok], np.maximum(nL, nR)[ok],
+            (lawsL + lawsR)[ok], (nL + nR)[ok], -gap[ok]]
+    i = np.lexsort(keys[::-1])[0]
+    key = tuple(float(v[i]) for v in keys)
+    r, c = rows[i], cols[i]
+    return key, r, 0.5 * (points[r, c] + points[r, c + 1])
+
+
+def _xlog2x(c):
+    """c log2 c, 0 at 0."""
+    c = np.asarray(c, float)
+    return c * np.log2(np.maximum(c, 1.0))

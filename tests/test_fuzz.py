@@ -73,7 +73,11 @@ class Law:
         self.u_min, self.u_max = np.array(py.U_MIN), np.array(py.U_MAX)
         self.lb = np.array([t["min"] for t in manifest["theta"]])
         self.ub = np.array([t["max"] for t in manifest["theta"]])
-        self.E, self.e = np.array(py._FEASIBLE_E), np.array(py._FEASIBLE_e)
+        bounds = np.zeros((len(py._BOUNDS), self.n_theta))          # rows c theta_j <= e, then the others
+        for i, (j, c, _) in enumerate(py._BOUNDS):
+            bounds[i, j] = c
+        self.E = np.vstack([bounds, np.array(py._FACET_E).reshape(-1, self.n_theta)])
+        self.e = np.array([e for _, _, e in py._BOUNDS] + list(py._FACET_e))
         self.margin = py._MARGIN
         assert [t["name"] for t in manifest["theta"]] == list(py.THETA_NAMES)
         assert self.E.shape == (len(self.e), self.n_theta) and len(self.e) > 0

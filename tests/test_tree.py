@@ -156,19 +156,41 @@ def test_depth_random_is_logarithmic(random_case):
 
 
 def test_depth_cartpole_is_logarithmic_in_its_size(cartpole):
-    # Here one saturated law (u = +-2 N, a third of the regions each) wraps around each unsaturated
-    # region, so a leaf for such a region must test most of its ~16-24 facets, and the law counts fall
-    # by about one per split near the saturation boundary: depth ~ 30 for ~35 laws. We bound it by the
-    # tree's own size: within 4x of a balanced tree of as many nodes, and far from a chain of them.
+    # One saturated law (u = +-2 N, a third of the regions each) wraps around each unsaturated region,
+    # so a leaf for such a region tests many of its ~16-24 facets (a facet-only tree had depth 33 for
+    # 35 laws). Hyperplanes through the parts of the regions a cell holds separate their facets in
+    # fewer tests: depth 19 when written. We bound it by the tree's own size.
     tree = cartpole.tree
     assert tree.depth <= 4 * math.log2(tree.n_nodes + 1)
-    assert tree.depth <= tree.n_nodes // 10
+    assert tree.depth <= 25
+
+
+def path_lengths(tree, thetas):
+    """The number of hyperplane tests from the root to the leaf of each theta."""
+    node = np.full(len(thetas), tree.root)
+    count = np.zeros(len(thetas), dtype=int)
+    while np.any(node >= 0):
+        walking = np.flatnonzero(node >= 0)
+        i = node[walking]
+        left = np.einsum("ij,ij->i", tree.node_a[i], thetas[walking]) <= tree.node_b[i]
+        node[walking] = np.where(left, tree.node_left[i], tree.node_right[i])
+        count[walking] += 1
+    return count
+
+
+def test_cartpole_expected_depth_is_small(cartpole):
+    # The splits weigh the laws by volume (sample points): the saturated laws fill most of the box,
+    # so a uniform theta reaches its leaf in about 2 tests (7.6 for the facet-only tree), however deep
+    # the thin unsaturated regions lie.
+    tests = path_lengths(cartpole.tree, box_samples(cartpole.problem, SAMPLES, seed=8))
+    assert tests.mean() <= 3.0 and tests.max() <= cartpole.tree.depth
+    assert tests.mean() <= cartpole.tree.depth / 5
 
 
 def test_cartpole_tree_size(cartpole):
-    # ~5 nodes per region (528 for 99 regions when written) once each child keeps only the regions
-    # that meet its cell; from the per-hyperplane side sets alone it would be ~11 per region.
-    assert cartpole.tree.n_nodes <= 8 * len(cartpole.partition)
+    # ~3.4 nodes per region (340 for 99 regions when written): each child keeps only the regions
+    # that meet its cell; a hyperplane that cuts a region sends it to both children.
+    assert cartpole.tree.n_nodes <= 5 * len(cartpole.partition)
 
 
 # -- laws -------------------------------------------------------------------------------------------
@@ -235,14 +257,19 @@ def test_fallback_is_zero_clipped_to_the_bounds(random_case):
 # -- sizes and budget -------------------------------------------------------------------------------
 
 def test_table_bytes_and_multiply_adds_follow_the_arrays(case):
+    # Theta_f's rows with one coefficient are stored as (index, coefficient, offset), the others whole
     tree = case.tree
-    reals = sum(getattr(tree, name).size for name in ("node_a", "node_b", "law_F", "law_g", "feasible_E",
-                                                      "feasible_e", "u_min", "u_max"))
-    ints = tree.node_left.size + tree.node_right.size
+    bounds = tree.feasible_bounds
+    assert np.all(np.count_nonzero(tree.feasible_E[bounds], axis=1) == 1)
+    assert np.all(np.count_nonzero(tree.feasible_E[~bounds], axis=1) != 1)
+    reals = (sum(getattr(tree, name).size for name in ("node_a", "node_b", "law_F", "law_g", "u_min", "u_max"))
+             + tree.feasible_E[~bounds].size + tree.feasible_e[~bounds].size + 2 * bounds.sum())
+    ints = tree.node_left.size + tree.node_right.size + bounds.sum()
     assert tree.table_bytes() == 8 * reals + 4 * ints
     assert tree.table_bytes(real_size=4) == 4 * reals + 4 * ints
     n = tree.n_theta
-    assert tree.worst_case_multiply_adds() == tree.depth * n + len(tree.feasible_e) * n + tree.nu * n
+    assert tree.worst_case_multiply_adds() == (tree.depth * n + (~bounds).sum() * n + bounds.sum()
+                                               + tree.nu * n)
     assert tree.stats() == {"depth": tree.depth, "nodes": tree.n_nodes, "laws": tree.n_laws,
                             "regions": len(case.partition), "table_bytes": tree.table_bytes(),
                             "multiply_adds": tree.worst_case_multiply_adds()}
@@ -282,7 +309,9 @@ def test_unconstrained_problem_has_no_nodes():
     c = make_case(problem, np.eye(1, 3), np.zeros((1, 2)), [-np.inf], [np.inf])
     tree = c.tree
     assert (tree.n_nodes, tree.n_laws, tree.depth, tree.root) == (0, 1, 0, -1)
-    assert tree.node_a.shape == (0, 2) and tree.table_bytes() == 8 * (3 + len(tree.feasible_e) * 3 + 2)
+    bounds = int(tree.feasible_bounds.sum())
+    assert tree.node_a.shape == (0, 2)
+    assert tree.table_bytes() == 8 * (3 + (len(tree.feasible_e) - bounds) * 3 + 2 * bounds + 2) + 4 * bounds
     theta = np.array([0.3, -0.7])
     assert tree.leaf(theta) == 0
     u, status = tree.evaluate(theta)
