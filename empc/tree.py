@@ -30,14 +30,15 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    ``_MIN_POINTS`` points, where volume no longer tells the splits apart, the depth decides (Tøndel's
    criteria): the larger number of laws of the two children, then of regions, then their sums. On the
    cart-pole laws (against facet hyperplanes scored on whole regions) the clipped parts take the
-   worst depth from 33 to 19 and the volume weights the expected one from 7.6 to 2.1 tests; the best
-   offset mostly lands on a facet (all but 5 of the 340 nodes). A node whose regions share one law is
+   worst depth from 33 to 17 and the volume weights the expected one from 7.6 to 2.0 tests; the best
+   offset mostly lands on a facet (all but 5 of the 325 nodes). A node whose regions share one law is
    a leaf.
 4. Exact cells. The side sets over-approximate the regions that meet a child's cell only by parts
    thinner than the tolerance; each child keeps the regions whose part in its cell holds a ball of
    radius > ``tol.REDUNDANCY``: the parent's ball of a region is kept while it lies far enough on the
-   child's side, otherwise an LP (DAQP, or HiGHS near 0) decides and gives a new ball, the interior
-   point for the part's vertices.
+   child's side, otherwise an LP (DAQP, or HiGHS near 0) decides and gives a new ball. A part that is
+   cut gets its Chebyshev ball, the interior point for its vertices; should Qhull fail, the parent's
+   vertices stay (a superset: the sides stay conservative).
 5. Fallback. When no hyperplane is admissible (overlapping regions, which a partition should not have),
    the cell is cut along the facets of its smallest region r; once all of them are on the path, the
    cell lies in r and is r's leaf (r wins overlaps).
@@ -376,7 +377,10 @@ def _vertices(lp, G, h, center):
     halfspaces = np.hstack([G, -h[:, None]])
 
     def intersect(center, options=None):
-        return np.unique(HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections, axis=0)
+        V = HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections
+        if not np.all(np.isfinite(V)):      # a centre on the boundary: dual points at infinity
+            raise QhullError("non-finite vertices")
+        return np.unique(V, axis=0)
 
     try:
         return intersect(center)
@@ -485,7 +489,7 @@ class _Builder:
                     if len(laws):
                         slot[index] = -(int(laws[0]) + 1)
                     continue
-                V = self._clip(S, W, V, path)
+                W, rho, V = self._clip(S, W, rho, V, path)
             split = self._best(S, V, X)
             if split is None:
                 split = self._facet_split(S, V, path)
@@ -527,21 +531,28 @@ class _Builder:
         keep = np.flatnonzero(rho > tol.REDUNDANCY)
         return S[keep], W[keep], rho[keep], [V[k] for k in keep]
 
-    def _clip(self, S, W, V, path):
-        """The vertex sets of the regions' parts in the cell, from those in the parent's cell V: a part
-        the last hyperplane cuts is recomputed from the facets of the parent's part and that
-        hyperplane (W: points inside the parts)."""
+    def _clip(self, S, W, rho, V, path):
+        """(W, rho, V) with V the vertex sets of the regions' parts in the cell, from those in the
+        parent's cell: a part the last hyperplane cuts is recomputed from the facets of the parent's
+        part and that hyperplane, about its Chebyshev centre (which gives a new ball W, rho). Should
+        Qhull fail, the parent's vertices stay: a superset, so the sides stay conservative."""
         a, b, side, _ = path[-1]
         sign = 1 - 2 * side
         Gc, hc = _cell(self.Gb, self.hb, path)
-        V = list(V)
+        W, rho, V = W.copy(), rho.copy(), list(V)
         for k, r in enumerate(S):
             if np.max(sign * (V[k] @ a - b)) > tol.REDUNDANCY:
                 G, h = np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc])
                 facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
                 facet[-1] = True
-                V[k] = _vertices(self.lp, G[facet], h[facet], W[k])
-        return V
+                centre, radius = self._ball(G[facet], h[facet])
+                if radius > rho[k]:
+                    W[k], rho[k] = centre, radius
+                try:
+                    V[k] = _vertices(self.lp, G[facet], h[facet], W[k])
+                except QhullError:
+                    pass
+        return W, rho, V
 
     def _ball(self, G, h):
         """The largest ball in {G t <= h} (unit-norm rows): centre and radius, capped at 1, negative by

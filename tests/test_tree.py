@@ -11,6 +11,7 @@ import empc
 import empc.tree
 from empc.errors import BudgetError
 from empc.mpqp import Partition, Region
+from empc.mpqp.polytope import LPCounter
 from empc.tree import Tree, build_tree
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -159,7 +160,7 @@ def test_depth_cartpole_is_logarithmic_in_its_size(cartpole):
     # One saturated law (u = +-2 N, a third of the regions each) wraps around each unsaturated region,
     # so a leaf for such a region tests many of its ~16-24 facets (a facet-only tree had depth 33 for
     # 35 laws). Hyperplanes through the parts of the regions a cell holds separate their facets in
-    # fewer tests: depth 19 when written. We bound it by the tree's own size.
+    # fewer tests: depth 17 when written. We bound it by the tree's own size.
     tree = cartpole.tree
     assert tree.depth <= 4 * math.log2(tree.n_nodes + 1)
     assert tree.depth <= 25
@@ -188,9 +189,27 @@ def test_cartpole_expected_depth_is_small(cartpole):
 
 
 def test_cartpole_tree_size(cartpole):
-    # ~3.4 nodes per region (340 for 99 regions when written): each child keeps only the regions
+    # ~3.3 nodes per region (325 for 99 regions when written): each child keeps only the regions
     # that meet its cell; a hyperplane that cuts a region sends it to both children.
     assert cartpole.tree.n_nodes <= 5 * len(cartpole.partition)
+
+
+def test_vertices_recentre_when_qhull_gives_points_at_infinity(monkeypatch):
+    # a centre (numerically) on the boundary makes Qhull return dual points at infinity, not an error
+    real = empc.tree.HalfspaceIntersection
+    centres = []
+
+    def at_infinity_first(halfspaces, centre, qhull_options=None):
+        centres.append(centre)
+        result = real(halfspaces, centre, qhull_options=qhull_options)
+        if len(centres) == 1:
+            return SimpleNamespace(intersections=np.vstack([result.intersections, [np.inf, 0.0]]))
+        return result
+
+    monkeypatch.setattr(empc.tree, "HalfspaceIntersection", at_infinity_first)
+    V = empc.tree._vertices(LPCounter(), np.vstack([np.eye(2), -np.eye(2)]), np.ones(4), np.array([0.5, 0.0]))
+    assert len(centres) == 2 and np.all(np.isfinite(V))
+    assert sorted(map(tuple, V.round(12))) == [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
 
 
 # -- laws -------------------------------------------------------------------------------------------
