@@ -28,11 +28,11 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    and L the child's number of laws; that is about the expected depth below the node for a uniformly
    drawn theta, counting each law as at least ``_LAW_WEIGHT`` points. In cells with fewer than
    ``_MIN_POINTS`` points, where volume no longer tells the splits apart, the depth decides (Tøndel's
-   criteria): the larger number of laws of the two children, then of regions, then their sums. On the
-   cart-pole laws (against facet hyperplanes scored on whole regions) the clipped parts take the
-   worst depth from 33 to 17 and the volume weights the expected one from 7.6 to 2.0 tests; the best
-   offset mostly lands on a facet (all but 5 of the 325 nodes). A node whose regions share one law is
-   a leaf.
+   criteria): the larger number of laws of the two children, then their sum, then the larger and the
+   summed number of regions. On the cart-pole laws (against facet hyperplanes scored on whole
+   regions) the clipped parts take the worst depth from 33 to 17 and the volume weights the expected
+   one from 7.6 to 2.0 tests; the best offset mostly lands on a facet (all but a few nodes). A node
+   whose regions share one law is a leaf.
 4. Exact cells. The side sets over-approximate the regions that meet a child's cell only by parts
    thinner than the tolerance; each child keeps the regions whose part in its cell holds a ball of
    radius > ``tol.REDUNDANCY``: the parent's ball of a region is kept while it lies far enough on the
@@ -659,8 +659,8 @@ def _sweep(lo, hi, law, n_laws, x, x_law):
     consecutive thresholds and points; admissible are those with fewer than k regions on each side.
     Key: the cost sum over sides of N H + _LAW_WEIGHT L log2 L, N H the points' law entropy times
     their number and L the side's number of laws (the expected depth of the subtrees, for points
-    drawn uniformly and for laws without points); then the larger number of laws, of regions, the
-    summed number of regions and the widest gap."""
+    drawn uniformly and for laws without points); then the larger and the summed number of laws, the
+    larger and the summed number of regions and the widest gap."""
     m, k = lo.shape
     p = x.shape[1]
     enter, leave = lo + tol.REDUNDANCY, hi - tol.REDUNDANCY
@@ -698,8 +698,8 @@ def _sweep(lo, hi, law, n_laws, x, x_law):
     if not np.any(ok):
         return None
     rows, cols = np.nonzero(ok)
-    keys = [np.round(cost[ok], 9) if p >= _MIN_POINTS else np.zeros(ok.sum()), most[ok], np.maximum(nL, nR)[ok],
-            (lawsL + lawsR)[ok], (nL + nR)[ok], -gap[ok]]
+    keys = [np.round(cost[ok], 9) if p >= _MIN_POINTS else np.zeros(ok.sum()), most[ok], (lawsL + lawsR)[ok],
+            np.maximum(nL, nR)[ok], (nL + nR)[ok], -gap[ok]]
     i = np.lexsort(keys[::-1])[0]
     key = tuple(float(v[i]) for v in keys)
     r, c = rows[i], cols[i]

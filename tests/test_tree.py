@@ -189,7 +189,7 @@ def test_cartpole_expected_depth_is_small(cartpole):
 
 
 def test_cartpole_tree_size(cartpole):
-    # ~3.3 nodes per region (325 for 99 regions when written): each child keeps only the regions
+    # ~3 nodes per region (305 for 99 regions when written): each child keeps only the regions
     # that meet its cell; a hyperplane that cuts a region sends it to both children.
     assert cartpole.tree.n_nodes <= 5 * len(cartpole.partition)
 
