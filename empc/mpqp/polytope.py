@@ -272,7 +272,10 @@ def vertices(lp, G, h, center, joggle=True):
     halfspaces = np.hstack([G, -h[:, None]])
 
     def intersect(center, options=None):
-        return np.unique(HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections, axis=0)
+        V = HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections
+        if not np.all(np.isfinite(V)):      # a centre on the boundary: dual points at infinity
+            raise QhullError("non-finite vertices")
+        return np.unique(V, axis=0)
 
     try:
         return intersect(center)
