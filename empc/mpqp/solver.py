@@ -262,8 +262,8 @@ class _Enumerator:
                 keys = self._entering(cand, f, i)
                 if keys == "boundary":
                     return self._bounds(cand, f)
-            neighbours = [self._known_or_new(key) for key in keys]
-            if all(nb is not None and np.any(_on_hyperplane(nb, -cand.G[f], -cand.g[f]))
+            neighbours = [self._known_or_new(key) for key in keys or ()]
+            if neighbours and all(nb is not None and np.any(_on_hyperplane(nb, -cand.G[f], -cand.g[f]))
                    for nb in neighbours):
                 return tuple(dict.fromkeys(self.add(nb) for nb in neighbours))
         return self.cover_facet(cand, f)
@@ -273,7 +273,8 @@ class _Enumerator:
         return ()
 
     def _entering(self, cand: _Candidate, f, j):
-        """Active sets across the facet F where constraint j becomes active, each covering a part of F.
+        """Active sets across the facet F where constraint j becomes active, each covering a part of F
+        (None when the ratio test leaves no piece of positive width: F is covered point-wise).
 
         𝒜 + j if independent: on F its law equals 𝒜's, so it covers all of F. Otherwise
         M_j = alpha' M_𝒜 and the multipliers across are lambda - mu alpha with mu >= 0: the row k
