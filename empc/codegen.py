@@ -58,7 +58,8 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
     real : {"double", "float"}, optional
         The C real type; default ``spec.codegen.real``.
     progress : callable or True, optional
-        Passed to :func:`empc.solve_mpqp` (True: a line on stderr about once a second).
+        Passed to :func:`empc.solve_mpqp` and :func:`empc.tree.build_tree` (True: a line on stderr
+        about once a second).
     force : bool
         Replace an existing ``out_dir/<name>`` folder even if it is not an empc output folder
         (never a file or a symbolic link).
@@ -96,7 +97,8 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         coverage = certify_coverage(partition)
         with _budget(spec, "codegen.max_table_bytes"):
             tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
-                              spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes)
+                              spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
+                              progress=progress)
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
                        coverage=coverage_entry(coverage))
     return write_folder(files, out_dir, spec.name, force=force)

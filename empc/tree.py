@@ -51,6 +51,8 @@ fails, vertices only for the parts a hyperplane cuts. The table-size budget is c
 
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass, fields
 from functools import cached_property
 
@@ -249,13 +251,17 @@ class Tree:
                 f"{len(self.region_law)} regions, {self.table_bytes()} bytes)")
 
 
+def _print_progress(info):
+    print(f"  tree: {info['nodes']} nodes, {info['elapsed']:.1f} s", file=sys.stderr, flush=True)
+
+
 def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size):
     reals = n_nodes * (n_theta + 1) + n_laws * nu * (n_theta + 1) + n_facets * (n_theta + 1) + 2 * n_bounds + 2 * nu
     return real_size * reals + _INDEX_BYTES * (2 * n_nodes + n_bounds)
 
 
 def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_bytes=None,
-               real_size: int = 8) -> Tree:
+               real_size: int = 8, progress=None) -> Tree:
     """The binary search tree of a partition's first-input law (Tøndel et al. 2003; module docstring).
 
     Parameters
@@ -272,6 +278,8 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         stops early. The reported size is then what was reached so far, a lower bound.
     real_size : int
         Bytes of one real in the C tables (8 double, 4 float), for the budget.
+    progress : callable or True, optional
+        Called about once a second with a dict (nodes, elapsed); True prints a line to stderr.
 
     Returns
     -------
@@ -303,7 +311,15 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
 
     n_bounds = int(np.sum(np.count_nonzero(Ef, axis=1) == 1))
 
+    if progress is True:
+        progress = _print_progress
+    started = last_report = time.perf_counter()
+
     def budget(n_nodes):
+        nonlocal last_report
+        if progress is not None and time.perf_counter() - last_report > 1.0:
+            last_report = time.perf_counter()
+            progress({"nodes": n_nodes, "elapsed": last_report - started})
         size = _table_bytes(n_nodes, n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size)
         if max_table_bytes is not None and size > max_table_bytes:
             raise BudgetError(f"tree would need {size} bytes > max_table_bytes = {max_table_bytes}; "

@@ -301,7 +301,7 @@ def cartpole_spec(tmp_path, file, control_horizon):
 @pytest.fixture(scope="module")
 def previous(tmp_path_factory):
     """A generated cart-pole controller 'cp' (control horizon 5) and a slow spec of the same name
-    (control horizon 8: its enumeration runs for about a minute)."""
+    (control horizon 8: its enumeration and tree take minutes)."""
     tmp = tmp_path_factory.mktemp("kill")
     fast = cartpole_spec(tmp, "fast.toml", 5)
     slow = cartpole_spec(tmp, "slow.toml", 8)
@@ -322,7 +322,14 @@ def test_killed_compile_keeps_the_previous_folder(previous, sig, delay):
         time.sleep(delay)
         assert process.poll() is None, "the slow compile ended before it was killed"
         process.send_signal(sig)
-        _, err = process.communicate(timeout=30)
+        try:
+            _, err = process.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            # CPython drops a KeyboardInterrupt raised inside the import machinery's callbacks (a Ctrl-C
+            # in the first ~0.5 s of start-up): the user presses it again.
+            assert sig == signal.SIGINT and delay < 1.0
+            process.send_signal(sig)
+            _, err = process.communicate(timeout=30)
     finally:
         if process.poll() is None:
             process.kill()
