@@ -394,3 +394,14 @@ def test_tree_rejects_children_that_point_back(random_case):
     with pytest.raises(ValueError, match="later node"):
         Tree(t.node_a, t.node_b, left, t.node_right, t.law_F, t.law_g, t.feasible_E, t.feasible_e,
              t.u_min, t.u_max, t.region_law, t.root)
+
+
+def test_progress_is_reported(random_case, monkeypatch):
+    """About once a second of (here: a clock that jumps 2 s per reading) the build reports its nodes."""
+    clock = iter(range(0, 10**6, 2))
+    monkeypatch.setattr(empc.tree.time, "perf_counter", lambda: float(next(clock)))
+    calls = []
+    tree = build_tree(random_case.partition, random_case.Uz, random_case.Ut, random_case.u_min,
+                      random_case.u_max, progress=calls.append)
+    assert calls and all(set(c) == {"nodes", "elapsed"} for c in calls)
+    assert calls[-1]["nodes"] <= tree.n_nodes and calls[-1]["elapsed"] > 0
