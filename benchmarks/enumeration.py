@@ -6,7 +6,7 @@ Run on demand::
                                      [--tools empc,ppopt_graph,...] [--samples N] [--json FILE]
 
 Problem sets: ``pop``, the 100 mpQPs of the POP mpQP1 test set (``--pop FILE``, see
-/work/shared/benchmarks/README.md); ``cartpole``, ``examples/cartpole_2n.toml`` with control horizons
+benchmarks/data/README.md); ``cartpole``, ``examples/cartpole_2n.toml`` with control horizons
 Nu = 2..8; ``random``, random-plant MPC problems of growing size (the helpers of tests/test_formulation.py).
 
 Every (tool, problem) runs in a forked process of its own, started in a new session so that a timeout
@@ -62,7 +62,7 @@ from test_formulation import linear_spec, random_plant  # noqa: E402
 from empc import MPQP, Partition, Region, build_mpqp, load_spec, solve_mpqp  # noqa: E402
 from empc.verify import sample_partition  # noqa: E402
 
-POP_FILE = Path("/work/shared/benchmarks/pop_mpqp1/pop_mpqp1.json")
+POP_FILE = ROOT / "benchmarks" / "data" / "pop_mpqp1.json"     # the POP mpQP1 set (data/README.md)
 CARTPOLE_SPEC = ROOT / "examples" / "cartpole_2n.toml"
 CARTPOLE_HORIZONS = range(2, 9)
 RANDOM_MPC = [  # nx, nu, N, Nu, state limit, seed: growing decision vector and parameter count

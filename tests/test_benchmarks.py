@@ -16,10 +16,6 @@ _spec.loader.exec_module(enumeration)
 
 POP = [2, 19]   # two small POP mpQP1 problems (n_theta = 1, 29 and 5 regions)
 
-pytestmark = pytest.mark.skipif(not enumeration.POP_FILE.exists(),
-                                reason=f"the POP mpQP1 set is not at {enumeration.POP_FILE}")
-
-
 @pytest.fixture(scope="module")
 def pop():
     data = json.loads(enumeration.POP_FILE.read_text())["problems"]
@@ -37,7 +33,6 @@ def test_pop_conversion_and_empc_child(pop):
 
 
 def test_ppopt_form_agrees_with_the_qp(pop):
-    pytest.importorskip("ppopt")
     enumeration.import_ppopt()
     rng = np.random.default_rng(0)
     for _, problem in pop:
