@@ -63,7 +63,7 @@ from scipy.spatial import QhullError, cKDTree
 
 from . import tolerances as tol
 from .errors import BudgetError
-from .mpqp.polytope import LPCounter, vertices
+from .mpqp.polytope import LPCounter, to_scaled, vertices
 
 #: At most this many facet normals are swept at one node (a deterministic sample beyond).
 _MAX_DIRECTIONS = 2048
@@ -365,14 +365,6 @@ def _components(m, pairs):
     return rank[inverse], first[order]
 
 
-def _to_scaled(E, e, c, s):
-    """Half-spaces E theta <= e as unit-norm rows G t <= h with theta = c + s t."""
-    G = E * s
-    h = e - E @ c
-    norms = np.linalg.norm(G, axis=1)
-    return G / norms[:, None], h / norms
-
-
 def _merge_hyperplanes(G, h):
     """Distinct hyperplanes among the rows G t = h (unit normals), either orientation: (A, b, the
     hyperplane of each row)."""
@@ -430,7 +422,7 @@ class _Builder:
         self.radius = np.array([r.radius for r in regions])
         self.G, self.h, corners = [], [], []
         for r in regions:
-            G, h = _to_scaled(r.E, r.e, c, s)
+            G, h = to_scaled(r.E, r.e, c, s)
             self.G.append(G)
             self.h.append(h)
             corners.append(vertices(self.lp, np.vstack([G, self.Gb]), np.concatenate([h, self.hb]),

@@ -25,25 +25,14 @@ from empc.spec import load_spec, spec_from_dict
 from empc.tree import build_tree
 from empc.verify import CController, build_shared_library, import_generated
 
+from test_estimator import linear
+
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ("cartpole_2n", "cartpole_1n")
 
 #: A small plant with a hard output limit, so that Theta_f is smaller than the box.
-LIMITED = {
-    "name": "limited",
-    "sample_time": 0.1,
-    "plant": {"model": "linear", "time": "discrete",
-              "A": [[0.9, 0.2, 0.0], [0.0, 0.7, 0.1], [0.0, 0.0, 0.5]],
-              "B": [[0.0], [0.3], [1.0]], "C": [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]},
-    "mpc": {"prediction_horizon": 5, "control_horizon": 2,
-            "weights": {"outputs": {"y1": 1.0}, "input_rate": 0.1},
-            "references": {"tracked": ["y1"]},
-            "limits": {"input": [-1.0, 1.0], "outputs": {"y1": {"min": -1.5, "max": 1.5}}}},
-    "disturbance": {"model": "input"},
-    "estimator": {"process_noise": 1e-3, "disturbance_noise": 0.1, "measurement_noise": [1e-3, 2e-3]},
-    "explicit": {"box": {"state": {"x1": 2.0, "x2": 2.0, "x3": 2.0}, "disturbance": 0.5,
-                         "reference": {"y1": 1.0}}},
-}
+LIMITED = {"name": "limited",
+           "mpc__limits": {"input": [-1.0, 1.0], "outputs": {"y1": {"min": -1.5, "max": 1.5}}}}
 
 #: Unconstrained, no disturbance model, no u_prev, no reference: one law, a tree without nodes,
 #: infinite input bounds, theta = x.
@@ -105,7 +94,7 @@ def cartpole_float(cartpole, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def limited(tmp_path_factory):
-    return Built(spec_from_dict(LIMITED), tmp_path_factory.mktemp("limited"), tmp_path_factory.mktemp("b"))
+    return Built(linear(**LIMITED), tmp_path_factory.mktemp("limited"), tmp_path_factory.mktemp("b"))
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ from scipy.spatial import QhullError
 from threadpoolctl import threadpool_limits
 
 from .. import tolerances as tol
-from .polytope import LPCounter, chebyshev, vertices
+from .polytope import LPCounter, chebyshev, same_hyperplane, to_scaled, vertices
 from .qp import solve_qp
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
@@ -39,9 +39,8 @@ class _Scaled:
         p = partition.problem
         self.partition = partition
         self.c, self.s = 0.5 * (p.ub + p.lb), 0.5 * (p.ub - p.lb)
-        self.regions = [_unit(r.E * self.s, r.e - r.E @ self.c) for r in partition.regions]
-        self.boundary = _unit(partition.feasible_set[0] * self.s,
-                              partition.feasible_set[1] - partition.feasible_set[0] @ self.c)
+        self.regions = [to_scaled(r.E, r.e, self.c, self.s) for r in partition.regions]
+        self.boundary = to_scaled(*partition.feasible_set, self.c, self.s)
         self.A, self.b, self.B = p.A, p.b + p.B @ self.c, p.B * self.s      # A z <= b + B t
         self.E = np.vstack([G for G, _ in self.regions])
         self.e = np.concatenate([g for _, g in self.regions])
@@ -86,7 +85,7 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
     """None if facet f of region i is covered from beyond or bounds Theta_f, else (kind, point t)."""
     G, g = scaled.regions[i]
     normal, offset = G[f], g[f]
-    if np.any(_same_hyperplane(*scaled.boundary, normal, offset)):
+    if np.any(same_hyperplane(*scaled.boundary, normal, offset)):
         return None
     others = np.arange(len(g)) != f
     center, radius = chebyshev(lp, G[others], g[others], normal[None], np.array([offset]))
@@ -160,7 +159,7 @@ def _minus(scaled: _Scaled, lp: LPCounter, j, piece, normal, offset, corners):
     radius). Region j's facets on the hyperplane (facing the piece) do not cut, nor do those that all
     ``corners`` (the vertices of the whole facet, if known) satisfy."""
     Gn, gn = scaled.regions[j]
-    keep = ~_same_hyperplane(Gn, gn, -normal, -offset, tol.COVER_OFFSET)
+    keep = ~same_hyperplane(Gn, gn, -normal, -offset, tol.COVER_OFFSET)
     if corners is not None:
         keep &= np.max(corners @ Gn.T - gn, axis=0) > tol.COVER_SLACK
     Gn, gn = Gn[keep], gn[keep] + tol.COVER_SLACK
@@ -174,10 +173,6 @@ def _minus(scaled: _Scaled, lp: LPCounter, j, piece, normal, offset, corners):
     return parts
 
 
-def _same_hyperplane(G, g, normal, offset, close=1e3 * tol.SAME_HYPERPLANE):
-    return (np.max(np.abs(G - normal), axis=1) <= close) & (np.abs(g - offset) <= close)
-
-
 def _checked_vertices(lp, G, g, center):
     """The region's vertices, or None when Qhull cannot compute them unperturbed or they are not all
     inside it to ``tol.VERTEX``."""
@@ -186,8 +181,3 @@ def _checked_vertices(lp, G, g, center):
     except QhullError:
         return None
     return V if np.all(V @ G.T - g <= tol.VERTEX) else None
-
-
-def _unit(G, g):
-    norms = np.linalg.norm(G, axis=1)
-    return G / norms[:, None], g / norms

@@ -146,6 +146,19 @@ def normalise(G, g):
     return G[kept] / norms[kept, None], g[kept] / norms[kept], kept
 
 
+def to_scaled(E, e, c, s):
+    """Half-spaces E theta <= e as unit-norm rows G t <= h with theta = c + s t."""
+    G = E * s
+    h = e - E @ c
+    norms = np.linalg.norm(G, axis=1)
+    return G / norms[:, None], h / norms
+
+
+def same_hyperplane(G, g, normal, offset, close=1e3 * tol.SAME_HYPERPLANE):
+    """Which unit-norm rows of {G x <= g} are the hyperplane normal'x = offset (same orientation)."""
+    return (np.max(np.abs(G - normal), axis=1) <= close) & (np.abs(g - offset) <= close)
+
+
 def group_parallel(G, g):
     """Group rows of unit normal that share the normal: [(representative, same-hyperplane rows)].
 
@@ -223,10 +236,11 @@ def minimal_form(lp: LPCounter, G, g, center):
         x, lam = lp.solve(-G[i], G, bound, duals=True)
         others = keep.copy()
         others[i] = False
-        if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(G[others] @ x <= g[others] + tol.LP):
+        Go, go = G[others], g[others]
+        if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(Go @ x <= go + tol.LP):
             bound[i] = g[i]
             continue                        # a feasible point beyond row i: certainly a facet
-        if x is None or not _proves_bound(G[others], g[others], G[i], lam[others], g[i] + tol.REDUNDANCY):
+        if x is None or not _proves_bound(Go, go, G[i], lam[others], g[i] + tol.REDUNDANCY):
             x = lp.solve(-G[i], G, bound, exact=True)      # DAQP's approximate optimum decides nothing
             if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY:
                 bound[i] = g[i]

@@ -35,7 +35,7 @@ from threadpoolctl import threadpool_limits
 from .. import tolerances as tol
 from ..errors import BudgetError, InfeasibleError
 from .partition import Partition, Region
-from .polytope import LPCounter, chebyshev, group_parallel, minimal_form, normalise
+from .polytope import LPCounter, chebyshev, group_parallel, minimal_form, normalise, same_hyperplane
 from .problem import MPQP
 from .qp import least_distance_active_set
 
@@ -153,7 +153,7 @@ class _Enumerator:
             if diag.min() <= tol.RANK * max(1.0, diag.max()):
                 return None
             Y = solve_triangular(R, np.column_stack([d[list(key)], D[list(key)]]), trans="T", check_finite=False)
-            lam = -solve_triangular(R, Y, check_finite=False)                       # lambda = lam[:, 0] + lam[:, 1:] t
+            lam = -solve_triangular(R, Y, check_finite=False)   # lambda = lam[:, 0] + lam[:, 1:] t
             V = Q @ Y                                           # v = V[:, 0] + V[:, 1:] t
             lam_norm = np.abs(lam).max(axis=1)
             weak = np.flatnonzero(lam_norm <= tol.ZERO_ROW)
@@ -168,7 +168,8 @@ class _Enumerator:
         kinds = np.concatenate([np.full(len(key), DUAL), np.full(len(inactive), PRIMAL),
                                 np.full(2 * n, BOX)])
         index = np.concatenate([np.array(key, dtype=int), inactive, np.arange(n), -1 - np.arange(n)])
-        LinvT_V = solve_triangular(self.L, V, lower=True, trans="T", check_finite=False)  # z = L^{-T} v - H^{-1}(f + F t)
+        # z = L^{-T} v - H^{-1}(f + F t)
+        LinvT_V = solve_triangular(self.L, V, lower=True, trans="T", check_finite=False)
         Kz = LinvT_V[:, 1:] - self.Hinv_F
         kz = LinvT_V[:, 0] - self.Hinv_f
         return G, g, kinds, index, lam, Kz, kz, None
@@ -263,7 +264,7 @@ class _Enumerator:
                 if keys == "boundary":
                     return self._bounds(cand, f)
             neighbours = [self._known_or_new(key) for key in keys or ()]
-            if neighbours and all(nb is not None and np.any(_on_hyperplane(nb, -cand.G[f], -cand.g[f]))
+            if neighbours and all(nb is not None and np.any(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f]))
                    for nb in neighbours):
                 return tuple(dict.fromkeys(self.add(nb) for nb in neighbours))
         return self.cover_facet(cand, f)
@@ -337,7 +338,7 @@ class _Enumerator:
             if idx not in found:
                 found.append(idx)
             # What of the piece the neighbour does not cover: piece minus nb, one part per facet of nb.
-            keep = ~_on_hyperplane(nb, -normal, -offset)
+            keep = ~same_hyperplane(nb.G, nb.g, -normal, -offset)
             Gn, gn = nb.G[keep], nb.g[keep]
             for k in range(len(gn)):
                 pieces.append((np.vstack([Gp, Gn[:k], -Gn[k:k + 1]]),
@@ -405,12 +406,6 @@ class _Enumerator:
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
                  "rejected_active_sets": len(self.rejected), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
-
-
-def _on_hyperplane(cand, normal, offset):
-    """Which facets of a region are the hyperplane normal't = offset (same orientation)."""
-    close = 1e3 * tol.SAME_HYPERPLANE
-    return (np.max(np.abs(cand.G - normal), axis=1) <= close) & (np.abs(cand.g - offset) <= close)
 
 
 def _to_theta(G, g, c, s):
