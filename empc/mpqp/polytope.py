@@ -184,26 +184,53 @@ def group_parallel(G, g):
 
 
 def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
-    """Centre and radius of the largest ball in {G x <= g} (inside the hyperplanes E x = e if given).
+    """Centre and radius of the largest ball in {G x <= g} (inside the hyperplane E x = e if given).
 
-    Rows of G are unit-norm; with E the radius is measured within the hyperplane, so each row's weight
-    is the norm of its normal projected onto the hyperplane. Returns (None, -inf) when empty.
+    Rows of G are unit-norm. In a hyperplane (one row E) the LP is posed on its coordinates,
+    x = x0 + N w with N an orthonormal basis of the hyperplane, so a row weighs the norm of its
+    normal projected onto it and the LP has inequality rows only. A radius is taken from DAQP when a
+    checked point proves it at least 1e3 MIN_RADIUS, or when DAQP's multipliers prove it below
+    MIN_RADIUS / 2 (:func:`_proves_bound`); HiGHS decides the rest. Returns (None, -inf) when empty.
     """
-    n = G.shape[1]
-    weights = np.ones(len(G))
+    x0, N = None, None
     if E is not None:
-        Q, _ = np.linalg.qr(E.T)
-        weights = np.linalg.norm(G - (G @ Q) @ Q.T, axis=1)
-    A_ub = np.hstack([G, weights[:, None]])
-    c = np.zeros(n + 1)
-    c[-1] = -1.0
-    A_eq = None if E is None else np.hstack([E, np.zeros((len(E), 1))])
-    x = lp.solve(c, A_ub, g, A_eq, e, upper=radius_cap)
-    if x is None or x[n] < 1e3 * tol.MIN_RADIUS:        # near the threshold: decide accurately
-        x = lp.solve(c, A_ub, g, A_eq, e, upper=radius_cap, exact=True)
-    if x is None:
-        return None, -np.inf
-    return x[:n], float(x[n])
+        x0, N = _hyperplane_basis(np.reshape(E, -1), float(np.reshape(e, -1)[0]))
+        g = g - G @ x0
+        G = G @ N
+    weights = np.linalg.norm(G, axis=1)
+    parallel = weights <= tol.ZERO_ROW          # rows parallel to the hyperplane: constant on it
+    if parallel.any():
+        if np.any(g[parallel] < -tol.LP):
+            return None, -np.inf
+        G, g, weights = G[~parallel], g[~parallel], weights[~parallel]
+    m, k = G.shape
+    if m == 0:
+        w, radius = np.zeros(k), float(radius_cap)
+    else:
+        A = np.zeros((m + 1, k + 1))              # rows G w + |G_i| r <= g, and r <= radius_cap
+        A[:m, :k], A[:m, k], A[m, k] = G, weights, 1.0
+        b = np.append(g, radius_cap)
+        top = A[m]
+        y, lam = lp.solve(-top, A, b, duals=True)
+        if y is None or (y[k] < 1e3 * tol.MIN_RADIUS
+                         and not _proves_bound(A, b, top, lam, 0.5 * tol.MIN_RADIUS)):
+            y = lp.solve(-top, A, b, exact=True)         # near the threshold: decide accurately
+        if y is None:
+            return None, -np.inf
+        w, radius = y[:k], float(y[k])
+    return (w if N is None else x0 + N @ w), radius
+
+
+def _hyperplane_basis(a, offset):
+    """(x0, N) with {x : a'x = offset} = {x0 + N w}, N an orthonormal basis of a's complement: the
+    columns but the first of the Householder reflection that maps e_1 to -sign(a_1) a / |a|."""
+    norm = np.sqrt(a @ a)
+    u = a / norm
+    v = u.copy()
+    v[0] += 1.0 if u[0] >= 0 else -1.0
+    N = -np.outer(v, v[1:] / (v @ v / 2.0))
+    N[1:] += np.eye(len(a) - 1)
+    return (offset / norm) * u, N
 
 
 def minimal_form(lp: LPCounter, G, g, center):
@@ -234,35 +261,38 @@ def minimal_form(lp: LPCounter, G, g, center):
     for i in np.flatnonzero(~facet):
         bound[i] = g[i] + 1.0                 # row i relaxed: max G_i x over the others, bounded
         x, lam = lp.solve(-G[i], G, bound, duals=True)
-        others = keep.copy()
-        others[i] = False
-        Go, go = G[others], g[others]
-        if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY and np.all(Go @ x <= go + tol.LP):
-            bound[i] = g[i]
-            continue                        # a feasible point beyond row i: certainly a facet
-        if x is None or not _proves_bound(Go, go, G[i], lam[others], g[i] + tol.REDUNDANCY):
-            x = lp.solve(-G[i], G, bound, exact=True)      # DAQP's approximate optimum decides nothing
-            if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY:
+        keep[i] = False
+        if x is not None:
+            Gx = G @ x
+            if Gx[i] > g[i] + tol.REDUNDANCY and np.all(Gx[keep] <= g[keep] + tol.LP):
+                keep[i] = True                # a feasible point beyond row i: certainly a facet
                 bound[i] = g[i]
                 continue
-        keep[i] = False                     # G_i x <= g_i proved from the other rows
-        bound[i] = _INF
+            lam[~keep] = 0.0                  # multipliers on the other rows only
+        if x is None or not _proves_bound(G, g, G[i], lam, g[i] + tol.REDUNDANCY):
+            x = lp.solve(-G[i], G, bound, exact=True)      # DAQP's approximate optimum decides nothing
+            if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY:
+                keep[i] = True
+                bound[i] = g[i]
+                continue
+        bound[i] = _INF                       # G_i x <= g_i proved from the other rows
     return np.flatnonzero(keep)
 
 
 def _proves_bound(A, b, a, lam, limit, residual=1e-12):
     """Whether LP multipliers prove a'x <= limit on {A x <= b} (Farkas): with y >= 0 on the rows S
-    where lam is positive and r = A_S' y - a, a'x = y'A_S x - r'x <= y'b_S + |r|_1 |x|_inf. These
-    sets lie within a few times the [-1, 1] box; |x|_inf <= 100 is taken for DAQP's own multipliers
+    where lam is positive (rows with lam = 0 take no part) and r = A_S' y - a,
+    a'x = y'A_S x - r'x <= y'b_S + |r|_1 |x|_inf. These sets lie within a few times the [-1, 1] box; |x|_inf <= 100 is taken for DAQP's own multipliers
     (residual up to 1e-4), and the bound is decided with multipliers refitted on S (normal equations,
     else NNLS) to ``residual`` when that does not settle it."""
-    S = np.flatnonzero(lam > 0)
+    y = np.maximum(lam, 0.0)
+    r = np.abs(A.T @ y - a).sum()
+    if r <= 1e-4 and y @ b + 100.0 * r <= limit:
+        return True
+    S = np.flatnonzero(y > 0)
     if len(S) == 0:
         return False
     AS = A[S]
-    r = np.abs(AS.T @ lam[S] - a).sum()
-    if r <= 1e-4 and lam[S] @ b[S] + 100.0 * r <= limit:
-        return True
     y, r = None, np.inf
     if len(S) <= len(a):                   # the normal equations first: fast, and usually enough
         try:

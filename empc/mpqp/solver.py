@@ -46,11 +46,11 @@ _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest
 class _Candidate:
     """A region in the scaled space t: facets G t <= g with their row tags, and the law of z."""
 
-    __slots__ = ("active", "G", "g", "tags", "lam", "Kz", "kz", "center", "radius")
+    __slots__ = ("active", "G", "g", "tags", "lam", "QR", "Kz", "kz", "center", "radius")
 
-    def __init__(self, active, G, g, tags, lam, Kz, kz, center, radius):
+    def __init__(self, active, G, g, tags, lam, QR, Kz, kz, center, radius):
         self.active, self.G, self.g, self.tags = active, G, g, tags
-        self.lam, self.Kz, self.kz, self.center, self.radius = lam, Kz, kz, center, radius
+        self.lam, self.QR, self.Kz, self.kz, self.center, self.radius = lam, QR, Kz, kz, center, radius
 
 
 class _Enumerator:
@@ -65,6 +65,7 @@ class _Enumerator:
         self._least_distance_form(problem)
         self.found: dict[tuple, int] = {}
         self.rejected: set[tuple] = set()
+        self.candidates: dict[tuple, _Candidate] = {}   # regions computed, not yet found
         self.regions: list[_Candidate] = []
         self.neighbours: list[list[tuple[int, ...]]] = []
         self.boundary: list[np.ndarray] = []          # rows [G | g] of Theta_f facets found, in t
@@ -115,7 +116,7 @@ class _Enumerator:
             if rows is None:
                 self.rejected.add(key)
                 return None
-            G, g, kinds, index, lam, Kz, kz, weak = rows
+            G, g, kinds, index, lam, QR, Kz, kz, weak = rows
             if weak is None:
                 break
             active = [i for i in key if i != weak]
@@ -136,11 +137,12 @@ class _Enumerator:
             return None
         facets = minimal_form(self.lp, G[reps], g[reps], center)
         tags = [tuple(zip(kinds[groups[f][1]].tolist(), index[groups[f][1]].tolist())) for f in facets]
-        return _Candidate(key, G[reps[facets]], g[reps[facets]], tags, lam, Kz, kz, center, radius)
+        return _Candidate(key, G[reps[facets]], g[reps[facets]], tags, lam, QR, Kz, kz, center, radius)
 
     def _rows(self, key):
-        """Half-spaces of the region of ``key`` (unnormalised), the law, and an identically-zero
-        multiplier's constraint index (weakly active everywhere) if there is one."""
+        """Half-spaces of the region of ``key`` (unnormalised), its multipliers, the QR factors of
+        M_key', the law, and an identically-zero multiplier's constraint index (weakly active
+        everywhere) if there is one."""
         M, d, D, n = self.M, self.d, self.D, self.n
         usable = self.usable.copy()
         usable[list(key)] = False
@@ -158,8 +160,9 @@ class _Enumerator:
             lam_norm = np.abs(lam).max(axis=1)
             weak = np.flatnonzero(lam_norm <= tol.ZERO_ROW)
             if len(weak):
-                return (None,) * 7 + (key[weak[0]],)
+                return (None,) * 8 + (key[weak[0]],)
         else:
+            Q, R = np.zeros((M.shape[1], 0)), np.zeros((0, 0))
             lam = np.zeros((0, n + 1))
             V = np.zeros((M.shape[1], n + 1))
         MV = M[inactive] @ V
@@ -172,7 +175,7 @@ class _Enumerator:
         LinvT_V = solve_triangular(self.L, V, lower=True, trans="T", check_finite=False)
         Kz = LinvT_V[:, 1:] - self.Hinv_F
         kz = LinvT_V[:, 0] - self.Hinv_f
-        return G, g, kinds, index, lam, Kz, kz, None
+        return G, g, kinds, index, lam, (Q, R), Kz, kz, None
 
     def region_at(self, t0):
         """The region whose law is optimal at t0, from the QP's active set there; None if infeasible
@@ -187,13 +190,16 @@ class _Enumerator:
         return None
 
     def _known_or_new(self, key):
-        """The region of an active set: the one found already, or a new candidate (None if none)."""
+        """The region of an active set: the one found already, or a candidate (None if none), kept
+        until it is found."""
         if key in self.found:
             return self.regions[self.found[key]]
-        cand = self.region(key)
+        cand = self.candidates.pop(key) if key in self.candidates else self.region(key)
         if cand is not None and cand.active in self.found:
             self.found[key] = self.found[cand.active]     # a non-canonical name of a known region
             return self.regions[self.found[key]]
+        if cand is not None:
+            self.candidates[key] = cand                   # computed once, looked up until found
         return cand
 
     # -- exploration ----------------------------------------------------------------------------------
@@ -264,48 +270,60 @@ class _Enumerator:
                 if keys == "boundary":
                     return self._bounds(cand, f)
             neighbours = [self._known_or_new(key) for key in keys or ()]
-            if neighbours and all(nb is not None and np.any(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f]))
-                   for nb in neighbours):
+            if neighbours and all(self._adjacent(nb, cand, f) for nb in neighbours):
                 return tuple(dict.fromkeys(self.add(nb) for nb in neighbours))
         return self.cover_facet(cand, f)
+
+    @staticmethod
+    def _adjacent(nb, cand, f):
+        """Whether region nb (or None) has facet f of cand, reversed, among its facets."""
+        return nb is not None and bool(np.any(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f])))
 
     def _bounds(self, cand: _Candidate, f):
         self.boundary.append(np.append(cand.G[f], cand.g[f]))
         return ()
 
     def _entering(self, cand: _Candidate, f, j):
-        """Active sets across the facet F where constraint j becomes active, each covering a part of F
+        """Active sets across the facet F where constraint j becomes active, which together cover F
         (None when the ratio test leaves no piece of positive width: F is covered point-wise).
 
         𝒜 + j if independent: on F its law equals 𝒜's, so it covers all of F. Otherwise
         M_j = alpha' M_𝒜 and the multipliers across are lambda - mu alpha with mu >= 0: the row k
         leaving is the argmin of lambda_k / alpha_k over alpha_k > 0 (dual ratio test), which varies
-        over F, so F splits into the pieces where each k wins (one LP each), and 𝒜 + j - k covers its
-        piece. If alpha <= 0 the QP is infeasible beyond F (Farkas): "boundary".
+        over F, so F splits into the pieces where each k wins, and 𝒜 + j - k covers its piece. A k
+        whose region has F's hyperplane as a facet is kept as it is; any other k only if an LP finds
+        its piece of positive width. If alpha <= 0 the QP is infeasible beyond F (Farkas): "boundary".
         """
         act = list(cand.active)
         Mj = self.M[j]
         if not act:
             return "boundary" if not np.any(Mj) else [(j,)]
-        alpha, *_ = np.linalg.lstsq(self.M[act].T, Mj, rcond=None)
-        if np.linalg.norm(self.M[act].T @ alpha - Mj) > tol.RANK:
+        Q, R = cand.QR
+        beta = Q.T @ Mj
+        if np.linalg.norm(Mj - Q @ beta) > tol.RANK:       # M_j outside the span of M_𝒜'
             return [tuple(sorted(act + [j]))]
+        alpha = solve_triangular(R, beta, check_finite=False)
         if np.all(alpha <= tol.RANK):
             return "boundary"
         positive = np.flatnonzero(alpha > tol.RANK)
+        exchange = [tuple(sorted([a for a in act if a != act[k]] + [j])) for k in positive]
+        if len(positive) == 1:
+            return exchange
         ratios = cand.lam[positive] / alpha[positive, None]            # affine in t, one row per k
         others = np.arange(len(cand.g)) != f
         keys = []
-        for n, k in enumerate(positive):
-            wins = np.delete(ratios, n, axis=0)
-            G = np.vstack([cand.G[others], ratios[n, 1:] - wins[:, 1:]])
-            g = np.concatenate([cand.g[others], wins[:, 0] - ratios[n, 0]])
-            G, g, _ = normalise(G, g) or (None, None, None)
-            if G is None:
+        for n, key in enumerate(exchange):
+            if self._adjacent(self._known_or_new(key), cand, f):
+                keys.append(key)
                 continue
+            wins = np.delete(ratios, n, axis=0)
+            wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])   # k's ratio smallest
+            if wins_k is None:
+                continue
+            G, g = np.vstack([cand.G[others], wins_k[0]]), np.concatenate([cand.g[others], wins_k[1]])
             _, radius = chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])
             if radius >= tol.MIN_RADIUS:
-                keys.append(tuple(sorted([a for a in act if a != act[k]] + [j])))
+                keys.append(key)
         return keys or None
 
     def cover_facet(self, cand: _Candidate, f):
