@@ -165,7 +165,7 @@ def group_parallel(G, g):
     The representative is the tightest row (smallest g) of its group; the other rows with that normal
     are implied by it, and those with the same offset are the same hyperplane (their tags merge).
     """
-    pairs = cKDTree(G).query_pairs(tol.SAME_HYPERPLANE, p=np.inf, output_type="ndarray")
+    pairs = _close_pairs(G, tol.SAME_HYPERPLANE)
     if len(pairs) == 0:                                     # no two rows share a normal
         return [(i, np.array([i])) for i in range(len(G))]
     close = [[] for _ in range(len(G))]
@@ -181,6 +181,17 @@ def group_parallel(G, g):
         assigned[members] = True
         groups.append((int(i), members[g[members] - g[i] <= tol.SAME_HYPERPLANE]))
     return groups
+
+
+def _close_pairs(G, close):
+    """Pairs i < j of unit-norm rows with |G_i - G_j|_inf <= close: for the tens of rows of a region
+    from the Gram matrix (such a pair has G_i'G_j = 1 - |G_i - G_j|^2 / 2 >= 1 - n close^2 / 2, so
+    only pairs above 1 - 1e-12 - n close are compared), for more by a k-d tree."""
+    if len(G) > 256:
+        return cKDTree(G).query_pairs(close, p=np.inf, output_type="ndarray")
+    i, j = np.nonzero(np.triu(G @ G.T > 1.0 - 1e-12 - G.shape[1] * close, 1))
+    near = np.max(np.abs(G[i] - G[j]), axis=1, initial=0.0) <= close
+    return np.column_stack([i[near], j[near]])
 
 
 def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):

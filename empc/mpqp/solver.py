@@ -29,7 +29,7 @@ import time
 from collections import deque
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, qr, solve_triangular
+from scipy.linalg import cho_factor, cho_solve, lapack, solve_triangular
 from threadpoolctl import threadpool_limits
 
 from .. import tolerances as tol
@@ -150,12 +150,12 @@ class _Enumerator:
         if len(key) > M.shape[1]:
             return None
         if key:
-            Q, R = qr(M[list(key)].T, mode="economic", check_finite=False)
+            Q, R = _qr(M[list(key)].T)
             diag = np.abs(np.diag(R))
             if diag.min() <= tol.RANK * max(1.0, diag.max()):
                 return None
-            Y = solve_triangular(R, np.column_stack([d[list(key)], D[list(key)]]), trans="T", check_finite=False)
-            lam = -solve_triangular(R, Y, check_finite=False)   # lambda = lam[:, 0] + lam[:, 1:] t
+            Y = lapack.dtrtrs(R, np.column_stack([d[list(key)], D[list(key)]]), trans=1)[0]
+            lam = -lapack.dtrtrs(R, Y)[0]                       # lambda = lam[:, 0] + lam[:, 1:] t
             V = Q @ Y                                           # v = V[:, 0] + V[:, 1:] t
             lam_norm = np.abs(lam).max(axis=1)
             weak = np.flatnonzero(lam_norm <= tol.ZERO_ROW)
@@ -172,7 +172,7 @@ class _Enumerator:
                                 np.full(2 * n, BOX)])
         index = np.concatenate([np.array(key, dtype=int), inactive, np.arange(n), -1 - np.arange(n)])
         # z = L^{-T} v - H^{-1}(f + F t)
-        LinvT_V = solve_triangular(self.L, V, lower=True, trans="T", check_finite=False)
+        LinvT_V = lapack.dtrtrs(self.L, V, lower=1, trans=1)[0]
         Kz = LinvT_V[:, 1:] - self.Hinv_F
         kz = LinvT_V[:, 0] - self.Hinv_f
         return G, g, kinds, index, lam, (Q, R), Kz, kz, None
@@ -302,7 +302,7 @@ class _Enumerator:
         beta = Q.T @ Mj
         if np.linalg.norm(Mj - Q @ beta) > tol.RANK:       # M_j outside the span of M_𝒜'
             return [tuple(sorted(act + [j]))]
-        alpha = solve_triangular(R, beta, check_finite=False)
+        alpha = lapack.dtrtrs(R, beta)[0]
         if np.all(alpha <= tol.RANK):
             return "boundary"
         positive = np.flatnonzero(alpha > tol.RANK)
@@ -424,6 +424,14 @@ class _Enumerator:
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
                  "rejected_active_sets": len(self.rejected), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
+
+
+def _qr(A):
+    """Economic QR of a tall (m, k) matrix by LAPACK directly (scipy.linalg.qr costs ~10x more on
+    these sizes)."""
+    factors, tau = lapack.dgeqrf(A)[:2]
+    k = A.shape[1]
+    return lapack.dorgqr(factors, tau)[0][:, :k], np.triu(factors[:k])
 
 
 def _to_theta(G, g, c, s):
