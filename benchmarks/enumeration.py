@@ -4,14 +4,15 @@ Run on demand::
 
     python benchmarks/enumeration.py [--set pop|cartpole|random|all] [--timeout S] [--limit N]
                                      [--tools empc,ppopt_graph,...] [--samples N] [--json FILE]
+                                     [--clock wall|cpu]
 
 Problem sets: ``pop``, the 100 mpQPs of the POP mpQP1 test set (``--pop FILE``, see
 benchmarks/data/README.md); ``cartpole``, ``examples/cartpole_2n.toml`` with control horizons
 Nu = 2..8; ``random``, random-plant MPC problems of growing size (the helpers of tests/test_formulation.py).
 
 Every (tool, problem) runs in a forked process of its own, started in a new session so that a timeout
-kills it with all its children (PPOPT's parallel pools). Only the enumeration is timed (wall clock), not
-the imports or the conversion to the tool's form; PPOPT's ``MPQP_Program`` constructor is timed with it,
+kills it with all its children (PPOPT's parallel pools). Only the enumeration is timed (wall clock, or
+with ``--clock cpu`` the child's CPU time, which a loaded machine does not inflate), not the imports or the conversion to the tool's form; PPOPT's ``MPQP_Program`` constructor is timed with it,
 since it removes redundant constraints with LPs before the algorithm starts. An enumeration still running
 after ``--timeout`` seconds is stopped (status ``timeout``); a process that does not answer at all is
 killed (``killed``), one that raises reports ``error``: all three count as unsolved.
@@ -32,7 +33,7 @@ limits it for itself.
 Prints the machine, one markdown table per problem set (time, regions and check per tool, PPOPT's fastest
 over empc), a summary per tool (solved within 1 / 10 / 100 s, time ratios, regions per second), the
 issue's targets next to the measured values, and the problems empc does not solve or solves slower than
-PPOPT's fastest. Times are wall-clock on a shared machine; compare them within one run.
+PPOPT's fastest. Times are wall-clock (or CPU) on a shared machine; compare them within one run.
 """
 
 from __future__ import annotations
@@ -175,16 +176,22 @@ def _alarm(signum, frame):
     raise _Timeout
 
 
-def _child(tool, problem, timeout, samples, conn):
+#: --clock: (interval timer, its signal, the clock that times the enumeration)
+CLOCKS = {"wall": (signal.ITIMER_REAL, signal.SIGALRM, time.perf_counter),
+          "cpu": (signal.ITIMER_PROF, signal.SIGPROF, time.process_time)}
+
+
+def _child(tool, problem, timeout, samples, conn, clock):
     os.setsid()                             # its own process group: the parent kills it with its children
     os.dup2(os.open(os.devnull, os.O_WRONLY), 1)   # PPOPT prints progress on stdout, into the tables
-    signal.signal(signal.SIGALRM, _alarm)
+    timer, alarm, now = CLOCKS[clock]
+    signal.signal(alarm, _alarm)
     try:
-        start = time.perf_counter()
-        signal.setitimer(signal.ITIMER_REAL, timeout)
+        start = now()
+        signal.setitimer(timer, timeout)
         result = enumerate_with(tool, problem)
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        elapsed = time.perf_counter() - start
+        signal.setitimer(timer, 0)
+        elapsed = now() - start
         partition = result if tool == "empc" else ppopt_partition(problem, result)
         conn.send({"status": "done", "time": elapsed, "regions": len(partition)})
         check = sample_partition(partition, samples)
@@ -193,14 +200,15 @@ def _child(tool, problem, timeout, samples, conn):
     except _Timeout:
         conn.send({"status": "timeout", "time": timeout})
     except Exception as exc:                # any failure of a tool is a result: unsolved, with its reason
-        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.setitimer(timer, 0)
         conn.send({"status": "error", "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:120]})
     finally:
         conn.close()
 
 
-def run_one(tool, problem, timeout, samples):
-    """Enumerate ``problem`` with ``tool`` in a forked child with a wall-clock ``timeout`` (s).
+def run_one(tool, problem, timeout, samples, clock="wall"):
+    """Enumerate ``problem`` with ``tool`` in a forked child with a ``timeout`` (s) on ``clock``
+    (:data:`CLOCKS`).
 
     Returns a dict: status (done, timeout, error, killed), time (s, the enumeration alone), regions,
     feasible, mismatches, max_error (the sampled check, relative to max(1, |z_QP|)), solved (done, checked, 0 mismatches, error
@@ -208,11 +216,11 @@ def run_one(tool, problem, timeout, samples):
     """
     context = multiprocessing.get_context("fork")
     receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_child, args=(tool, problem, timeout, samples, sender))
+    child = context.Process(target=_child, args=(tool, problem, timeout, samples, sender, clock))
     child.start()
     sender.close()
     record = {"status": "killed", "time": None, "regions": None}
-    wait = timeout + START_GRACE
+    wait = (timeout if clock == "wall" else 3 * timeout) + START_GRACE   # CPU time runs slower on a busy machine
     try:
         while receiver.poll(wait):
             record.update(receiver.recv())
@@ -390,6 +398,8 @@ def main():
     parser.add_argument("--tools", default=",".join(DEFAULT_TOOLS),
                         help=f"comma-separated, from {', '.join(TOOLS)}")
     parser.add_argument("--samples", type=int, default=500, help="theta of the sampled check")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="time (and time out) the enumeration on the wall clock or the child's CPU time")
     parser.add_argument("--pop", type=Path, default=POP_FILE, help="the POP mpQP1 JSON file")
     parser.add_argument("--json", type=Path, help="also write every record to this file")
     args = parser.parse_args()
@@ -404,7 +414,7 @@ def main():
     print(f"# mpQP enumeration: {', '.join(tools)}\n")
     print(f"- machine: {machine()}; load average {os.getloadavg()[0]:.2f} at start")
     print(f"- {versions(tools)}; Python {platform.python_version()}")
-    print(f"- timeout {args.timeout:g} s per tool and problem; sampled check at {args.samples} theta, "
+    print(f"- timeout {args.timeout:g} s ({args.clock} clock) per tool and problem; sampled check at {args.samples} theta, "
           f"solved = 0 mismatches and max |z - z_QP| <= {MAX_ERROR:g} max(1, |z_QP|)")
     if any(t.startswith("ppopt") for t in tools):
         print(f"- PPOPT solvers {PPOPT_SOLVERS} (gurobipy blocked; region full-dimension LPs routed to "
@@ -417,7 +427,7 @@ def main():
         for i, (label, problem) in enumerate(problems):
             if args.limit is not None and i >= args.limit:
                 break
-            records = {tool: run_one(tool, problem, args.timeout, args.samples) for tool in tools}
+            records = {tool: run_one(tool, problem, args.timeout, args.samples, args.clock) for tool in tools}
             rows.append({"label": label, "n_z": problem.n_z, "m": problem.n_constraints,
                          "n_theta": problem.n_theta, "records": records})
             print(f"  {label}: " + "; ".join(f"{t} {cell(r)}" for t, r in records.items()),
@@ -432,7 +442,7 @@ def main():
         results[set_name] = {"rows": rows, "summary": {t: {**s, "within": {str(b): v for b, v in s["within"].items()}}
                                                        for t, s in summary.items()}}
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine(), "tools": tools, "timeout": args.timeout,
+        args.json.write_text(json.dumps({"machine": machine(), "tools": tools, "timeout": args.timeout, "clock": args.clock,
                                          "samples": args.samples, "sets": results}, indent=1))
 
 
