@@ -1,10 +1,14 @@
 """Ill-conditioned and degenerate mpQPs: the partition still matches the online QP, without holes
 (sampled) and with region interiors that do not overlap."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from empc import MPQP, build_mpqp, solve_mpqp
+from empc.mpqp.coverage import certify_coverage
 from empc.verify import sample_partition
 
 from test_formulation import example
@@ -57,3 +61,19 @@ def test_hard_problems_match_the_online_qp(name):
     assert report["max_error"] <= 1e-6, report
     assert partition.stats["unresolved_pieces"] == 0
     assert overlap_fraction(partition) < 1e-3
+
+
+POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
+
+
+@pytest.mark.parametrize("index", [12, 40])
+def test_pop_problems_with_split_ratio_tests(index):
+    """POP mpQP1 problems with more constraints than variables (34 and 39 rows on 7 and 6 variables):
+    most entering constraints break LICQ, so facets are split by the dual ratio test among several
+    exchanges. The partition matches the online QP and its coverage is certified."""
+    p = json.loads(POP_FILE.read_text())["problems"][index]
+    problem = MPQP(H=p["H"], f=p["f"], F=p["F"], A=p["A"], b=p["b"], B=p["B"], lb=p["lb"], ub=p["ub"])
+    partition = solve_mpqp(problem)
+    check = sample_partition(partition, 1000)
+    assert check["feasible"] > 100 and check["mismatches"] == 0 and check["max_relative_error"] <= 1e-6, check
+    assert certify_coverage(partition)["coverage"] == "certified"

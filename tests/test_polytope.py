@@ -1,0 +1,106 @@
+"""The polytope primitives of the enumerator against scipy's HiGHS (linprog) and a k-d tree: Chebyshev
+balls in a hyperplane, minimal forms, and the pairing of parallel rows."""
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+from scipy.spatial import cKDTree
+
+from empc.mpqp.polytope import LPCounter, _close_pairs, _hyperplane_basis, chebyshev, minimal_form
+
+
+def unit_rows(rng, m, n):
+    G = rng.standard_normal((m, n))
+    return G / np.linalg.norm(G, axis=1)[:, None]
+
+
+def polytope(rng, m, n):
+    """m random unit-norm rows around a random interior point, with the box |x| <= 1."""
+    G = np.vstack([unit_rows(rng, m, n), np.eye(n), -np.eye(n)])
+    x0 = rng.uniform(-0.5, 0.5, n)
+    g = G @ x0 + np.concatenate([rng.uniform(0.01, 1.0, m), 1 - x0, 1 + x0])
+    return G, g, x0
+
+
+def highs_radius(G, g, a, offset):
+    """Largest ball inside {G x <= g} within the hyperplane a'x = offset (weights: the norms of the
+    rows projected onto the hyperplane), by linprog with the equality row."""
+    n = G.shape[1]
+    u = a / np.linalg.norm(a)
+    weights = np.linalg.norm(G - np.outer(G @ u, u), axis=1)
+    res = linprog(-np.eye(1, n + 1, n).ravel(), A_ub=np.hstack([G, weights[:, None]]), b_ub=g,
+                  A_eq=np.append(a, 0.0)[None], b_eq=[offset], bounds=[(None, None)] * n + [(None, 1.0)],
+                  method="highs")
+    return -res.fun if res.status == 0 else -np.inf
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 6])
+def test_hyperplane_basis_is_orthonormal_and_spans_the_hyperplane(n):
+    rng = np.random.default_rng(n)
+    for sign in (1.0, -1.0):
+        a = rng.standard_normal(n)
+        a[0] = sign * abs(a[0])
+        x0, N = _hyperplane_basis(a, 0.3)
+        assert N.shape == (n, n - 1)
+        np.testing.assert_allclose(N.T @ N, np.eye(n - 1), atol=1e-14)
+        np.testing.assert_allclose(a @ N, 0.0, atol=1e-14)
+        assert a @ x0 == pytest.approx(0.3, abs=1e-14)
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_chebyshev_in_a_hyperplane_matches_highs(n):
+    """Facet pieces as the enumerator poses them: a polytope cut by one of its own rows' hyperplanes
+    (positive radius), by a shifted hyperplane that misses it (empty), and with a row parallel to the
+    hyperplane (constant on it)."""
+    rng = np.random.default_rng(10 + n)
+    lp = LPCounter()
+    for trial in range(30):
+        G, g, _ = polytope(rng, 6, n)
+        f = trial % len(g)
+        others = np.arange(len(g)) != f
+        offset = g[f] + (0.0 if trial % 3 else 3.0)        # every third hyperplane misses the polytope
+        Gp, gp = G[others], g[others]
+        if trial % 5 == 0:                                 # a row parallel to the hyperplane, tight or not
+            Gp, gp = np.vstack([Gp, G[f]]), np.append(gp, g[f] + 0.5 * (trial % 2))
+        centre, radius = chebyshev(lp, Gp, gp, G[f][None], np.array([offset]))
+        expected = highs_radius(Gp, gp, G[f], offset)
+        if expected < 1e-9:
+            assert centre is None or radius < 1e-9
+            continue
+        assert radius == pytest.approx(expected, abs=1e-7)
+        assert G[f] @ centre == pytest.approx(offset, abs=1e-12)
+        assert np.all(Gp @ centre <= gp + 1e-9)
+
+
+@pytest.mark.parametrize("n", [2, 4, 6])
+def test_minimal_form_matches_highs(n):
+    """Redundant and weakly redundant rows (one through a vertex of the others): a row is kept
+    exactly when some point of the others' polytope lies more than 1e-9 beyond it."""
+    rng = np.random.default_rng(20 + n)
+    lp = LPCounter()
+    for trial in range(20):
+        G, g, x0 = polytope(rng, 4 * n, n)
+        if trial % 4 == 0:            # a supporting hyperplane at a vertex only: weakly redundant
+            vertex = linprog(-G[0], A_ub=G, b_ub=g, bounds=[(None, None)] * n, method="highs").x
+            normal = G[np.abs(G @ vertex - g) < 1e-9].sum(axis=0)
+            normal /= np.linalg.norm(normal)
+            G, g = np.vstack([G, normal]), np.append(g, normal @ vertex)
+        centre, radius = chebyshev(lp, G, g)
+        kept = set(minimal_form(lp, G, g, centre).tolist())
+        for i in range(len(g)):
+            relaxed = g + np.eye(1, len(g), i).ravel()      # row i moved out by 1: bounded, same answer
+            res = linprog(-G[i], A_ub=G, b_ub=relaxed, bounds=[(None, None)] * n, method="highs")
+            facet = -res.fun > g[i] + 1e-9
+            assert (i in kept) == facet, (trial, i, -res.fun - g[i])
+
+
+def test_close_pairs_match_a_kd_tree():
+    rng = np.random.default_rng(3)
+    for trial in range(100):
+        m, n = int(rng.integers(2, 50)), int(rng.integers(1, 7))
+        G = unit_rows(rng, m, n)
+        k = int(rng.integers(0, m))
+        near = G[rng.integers(0, m, k)] + rng.choice([0.0, 1e-10, 5e-10, 2e-9], (k, 1)) * rng.standard_normal((k, n))
+        G = np.vstack([G, near / np.linalg.norm(near, axis=1)[:, None]])
+        expected = set(map(tuple, cKDTree(G).query_pairs(1e-9, p=np.inf, output_type="ndarray").tolist()))
+        assert set(map(tuple, _close_pairs(G, 1e-9).tolist())) == expected
