@@ -35,6 +35,7 @@ class LPCounter:
         self.count = 0
         self.exact = 0           # of which solved by HiGHS
         self._solver = _quiet_highs()
+        self._matrix = None      # the constraint matrix HiGHS holds
         for option, value in (("output_flag", False), ("primal_feasibility_tolerance", tol.LP),
                               ("dual_feasibility_tolerance", tol.LP)):
             self._solver.setOptionValue(option, value)
@@ -90,32 +91,43 @@ class LPCounter:
         return np.zeros((n, n))
 
     def _highs(self, c, A_ub, b_ub, A_eq, b_eq, upper):
-        """The LP with HiGHS's dual simplex (feasibility tolerances ``tol.LP``)."""
+        """The LP with HiGHS's dual simplex (feasibility tolerances ``tol.LP``). An LP on the constraint
+        matrix of the previous one (a minimal form's rows, one after another) changes only costs and
+        bounds, so HiGHS starts from the previous basis (about half the time)."""
         self.exact += 1
         n = len(c)
-        A = A_ub if A_eq is None else np.vstack([A_ub, A_eq])
-        lower = np.full(len(A), -highspy.kHighsInf)
-        upper_rows = np.asarray(b_ub, float) if A_eq is None else np.concatenate([b_ub, b_eq])
+        A = np.ascontiguousarray(A_ub if A_eq is None else np.vstack([A_ub, A_eq]), dtype=float)
+        m = len(A)
+        lower = np.full(m, -highspy.kHighsInf)
+        upper_rows = np.array(b_ub, float) if A_eq is None else np.concatenate([b_ub, b_eq]).astype(float)
         if A_eq is not None:
             lower[len(b_ub):] = b_eq
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = n, len(A)
-        lp.col_cost_ = np.asarray(c, float)
-        lp.col_lower_ = np.full(n, -highspy.kHighsInf)
-        lp.col_upper_ = np.full(n, highspy.kHighsInf)
+        col_upper = np.full(n, highspy.kHighsInf)
         if upper is not None:
-            lp.col_upper_[-1] = upper
-        lp.row_lower_, lp.row_upper_ = lower, upper_rows
-        matrix = lp.a_matrix_
-        matrix.format_ = highspy.MatrixFormat.kRowwise
-        matrix.start_ = np.arange(0, A.size + 1, n, dtype=np.int32)
-        matrix.index_ = np.tile(np.arange(n, dtype=np.int32), len(A))
-        matrix.value_ = np.ascontiguousarray(A, float).ravel()
-        self._solver.passModel(lp)
-        self._solver.run()
-        if self._solver.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            col_upper[-1] = upper
+        solver = self._solver
+        if self._matrix is not None and self._matrix.shape == A.shape and np.array_equal(self._matrix, A):
+            solver.changeColsCost(n, np.arange(n, dtype=np.int32), np.asarray(c, float))
+            solver.changeColsBounds(n, np.arange(n, dtype=np.int32), np.full(n, -highspy.kHighsInf), col_upper)
+            solver.changeRowsBounds(m, np.arange(m, dtype=np.int32), lower, upper_rows)
+        else:
+            lp = highspy.HighsLp()
+            lp.num_col_, lp.num_row_ = n, m
+            lp.col_cost_ = np.asarray(c, float)
+            lp.col_lower_ = np.full(n, -highspy.kHighsInf)
+            lp.col_upper_ = col_upper
+            lp.row_lower_, lp.row_upper_ = lower, upper_rows
+            matrix = lp.a_matrix_
+            matrix.format_ = highspy.MatrixFormat.kRowwise
+            matrix.start_ = np.arange(0, A.size + 1, n, dtype=np.int32)
+            matrix.index_ = np.tile(np.arange(n, dtype=np.int32), m)
+            matrix.value_ = A.ravel()
+            solver.passModel(lp)
+            self._matrix = A
+        solver.run()
+        if solver.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
-        return np.array(self._solver.getSolution().col_value)
+        return np.array(solver.getSolution().col_value)
 
 
 def _quiet_highs():
