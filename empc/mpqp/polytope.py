@@ -324,9 +324,20 @@ def _proves_bound(A, b, a, lam, limit, residual=1e-12):
         except np.linalg.LinAlgError:
             pass
     if y is None or r > residual or np.any(y < 0):
-        y, r = nnls(AS.T, a)
+        y = nonnegative_least_squares(AS.T, a)
+        if y is None:
+            return False
         r = np.abs(AS.T @ y - a).sum()
     return bool(r <= residual and y @ b[S] + 100.0 * r <= limit)
+
+
+def nonnegative_least_squares(A, b):
+    """argmin |A y - b| over y >= 0 (Lawson and Hanson, scipy's nnls), or None if its iterations run
+    out (seen on POP mpQP1 problems): the callers then decide without it."""
+    try:
+        return nnls(A, b, maxiter=50 * max(A.shape[1], 1))[0]
+    except RuntimeError:
+        return None
 
 
 def vertices(lp, G, h, center, joggle=True):

@@ -6,9 +6,9 @@ import clarabel
 import daqp
 import numpy as np
 from scipy import sparse
-from scipy.optimize import nnls
 
 from .. import tolerances as tol
+from .polytope import nonnegative_least_squares
 
 _SOLVED = {"Solved"}
 _INFEASIBLE = {"PrimalInfeasible", "AlmostPrimalInfeasible"}
@@ -94,7 +94,10 @@ def _polish(H, q, A, b, z, y):
         kkt = np.block([[H, Aa.T], [Aa, np.zeros((k, k))]])
         zp = np.linalg.lstsq(kkt, np.concatenate([-q, b[guess]]), rcond=None)[0][:n]
         gradient = H @ zp + q
-        lam, residual = nnls(Aa.T, -gradient) if k else (np.zeros(0), np.linalg.norm(gradient))
+        lam = nonnegative_least_squares(Aa.T, -gradient) if k else np.zeros(0)
+        if lam is None:
+            continue
+        residual = np.linalg.norm(Aa.T @ lam + gradient)
         # stationarity to rounding level: with cond(H) ~1e8 a wrong active set can leave a residual of
         # only ~1e-9 relative, so the test is tight
         if (residual <= 1e-12 * (1.0 + np.linalg.norm(q) + np.linalg.norm(H @ zp))
@@ -127,8 +130,8 @@ def least_distance_active_set(M, rhs):
     close = np.flatnonzero(rhs - M @ v <= tol.ACTIVE)
     if not len(close):
         return v, ()
-    lam, _ = nnls(M[close].T, -v)
-    return v, tuple(close[lam > tol.MULTIPLIER].tolist())
+    lam = nonnegative_least_squares(M[close].T, -v)
+    return None if lam is None else (v, tuple(close[lam > tol.MULTIPLIER].tolist()))
 
 
 def solve_qp(problem, theta):
