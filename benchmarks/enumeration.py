@@ -2,7 +2,7 @@
 
 Run on demand::
 
-    python benchmarks/enumeration.py [--set pop|cartpole|random|all] [--timeout S] [--limit N]
+    python benchmarks/enumeration.py [--set pop|cartpole|random|all] [--timeout S] [--limit N] [--only I,J]
                                      [--tools empc,ppopt_graph,...] [--samples N] [--json FILE]
                                      [--clock wall|cpu]
 
@@ -395,6 +395,8 @@ def main():
     parser.add_argument("--set", choices=[*SETS, "all"], default="all")
     parser.add_argument("--timeout", type=float, default=100.0, help="s per tool and problem")
     parser.add_argument("--limit", type=int, help="only the first N problems of each set")
+    parser.add_argument("--only", type=lambda text: {int(i) for i in text.split(",")},
+                        help="only these problems of each set (comma-separated indices, as in the tables)")
     parser.add_argument("--tools", default=",".join(DEFAULT_TOOLS),
                         help=f"comma-separated, from {', '.join(TOOLS)}")
     parser.add_argument("--samples", type=int, default=500, help="theta of the sampled check")
@@ -427,6 +429,8 @@ def main():
         for i, (label, problem) in enumerate(problems):
             if args.limit is not None and i >= args.limit:
                 break
+            if args.only is not None and i not in args.only:
+                continue
             records = {tool: run_one(tool, problem, args.timeout, args.samples, args.clock) for tool in tools}
             rows.append({"label": label, "n_z": problem.n_z, "m": problem.n_constraints,
                          "n_theta": problem.n_theta, "records": records})
