@@ -379,7 +379,9 @@ def empc_problems(rows):
         slower = best is not None and empc["solved"] and best["time"] < empc["time"]
         if not empc["solved"] or slower:
             name = next(t for t, r in records.items() if r is best) if best else None
-            ppopt = f"{cell(best)} ({name.removeprefix('ppopt_')})" if best else "none solves it"
+            ran = any(t.startswith("ppopt") for t in records)
+            ppopt = (f"{cell(best)} ({name.removeprefix('ppopt_')})" if best
+                     else "none solves it" if ran else "not run")
             lines.append(f"| {row['label']} | {row['n_z']} | {row['m']} | {row['n_theta']} | {cell(empc)} "
                          f"| {ppopt} |")
     return "\n".join(lines) if len(lines) > 2 else "none"
