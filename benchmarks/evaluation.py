@@ -50,6 +50,7 @@ import daqp
 import numpy as np
 import osqp
 from scipy import sparse
+from threadpoolctl import threadpool_limits
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -61,6 +62,7 @@ from empc.spec import spec_from_dict  # noqa: E402
 from empc.tree import build_tree  # noqa: E402
 from empc.output import read_manifest  # noqa: E402
 from empc.verify import C_FLAGS, find_compiler, import_generated  # noqa: E402
+from enumeration import pop_problems  # noqa: E402
 
 CONTROLLERS = ("cartpole_2n", "cartpole_1n")
 POOL = 10_000               # theta drawn per controller; the Python evaluate uses all of them
@@ -410,7 +412,9 @@ def benchmark(name, seed, build_dir):
 # -- larger partitions ------------------------------------------------------------------------------
 
 CACHE = ROOT / "benchmarks" / ".cache"
-LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. ~1000 regions
+LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. ~1000 regions (10 fails to enumerate)
+LARGE_POP = ("pop_mpqp1_001", "pop_mpqp1_005")   # POP mpQP1 problems of 3529 and 10,289 regions
+PYTHON_WALKS = 10_000       # theta per Python tree walk timing
 
 
 def _source_hash(*folders):
@@ -422,11 +426,10 @@ def _source_hash(*folders):
     return digest.hexdigest()[:16]
 
 
-def cached_partition(spec, problem):
-    """(partition, seconds to enumerate it), from benchmarks/.cache/ when the spec and the enumerator
-    are unchanged."""
-    key = f"{spec.name}-{spec_sha256(spec)[:16]}-{_source_hash(ROOT / 'empc' / 'mpqp')}"
-    path = CACHE / f"{key}.pkl"
+def cached_partition(problem, key):
+    """(partition, seconds to enumerate it), from benchmarks/.cache/ when the problem (named by ``key``)
+    and the enumerator are unchanged."""
+    path = CACHE / f"{key}-{_source_hash(ROOT / 'empc' / 'mpqp')}.pkl"
     if path.exists():
         with path.open("rb") as f:
             return pickle.load(f)
@@ -439,13 +442,29 @@ def cached_partition(spec, problem):
     return result
 
 
+def _problem_hash(problem):
+    """sha256 of an MPQP's matrices and box."""
+    digest = hashlib.sha256()
+    for name in ("H", "f", "F", "A", "b", "B", "lb", "ub"):
+        digest.update(np.ascontiguousarray(getattr(problem, name), dtype=float).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def _timed_tree(partition, Uz, Ut, u_min, u_max):
+    """(tree, CPU seconds to build it), numpy on one thread (the machine is shared)."""
+    with threadpool_limits(1):
+        start = time.process_time()
+        tree = build_tree(partition, Uz, Ut, u_min, u_max)
+        return tree, time.process_time() - start
+
+
 def large(seed, build_dir, horizons):
     """One row per cart-pole control horizon: partition and tree sizes, build times, C against the bound."""
     raw = tomllib.loads((ROOT / "examples" / "cartpole_2n.toml").read_text(encoding="utf-8"))
     print("### Larger partitions: cart-pole (cartpole_2n with longer control horizons)\n")
     print(f"C: {C_EVALUATIONS:.0e} distinct theta uniform in the box; bound: the kernel of depth x "
           f"(n_theta + 1) multiply-adds (see the controllers above).\n")
-    print("| control horizon | regions | enumeration (s) | laws | tree build (s) | depth | nodes | table bytes "
+    print("| control horizon | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | table bytes "
           "| / formula | C evaluate (ns) | bound kernel (ns) | evaluate / bound |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for horizon in horizons:
@@ -454,11 +473,9 @@ def large(seed, build_dir, horizons):
         data["mpc"]["control_horizon"] = horizon
         spec = spec_from_dict(data)
         problem = build_mpqp(spec)
-        partition, enumeration = cached_partition(spec, problem)
-        start = time.perf_counter()
-        tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
-                          spec.mpc.input_max)
-        build = time.perf_counter() - start
+        partition, enumeration = cached_partition(problem, f"{spec.name}-{spec_sha256(spec)[:16]}")
+        tree, build = _timed_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
+                                  spec.mpc.input_max)
         folder = Path(build_dir) / spec.name
         folder.mkdir()
         for file_name, content in render(spec, tree, kalman_filter(spec), targets=("c",)).items():
@@ -473,17 +490,50 @@ def large(seed, build_dir, horizons):
     print()
 
 
+def large_pop(seed, names):
+    """One row per POP mpQP1 problem (``--pop``): the tree of u0 = z_1, unbounded. These problems have no
+    spec, hence no generated C (the C renders a spec's controller): the walk is timed in Python."""
+    print("### Larger partitions: POP mpQP1 (u0 = z_1, no input bounds)\n")
+    print(f"No spec, so no generated C: the tree walk is ``Tree.leaf`` in Python on {PYTHON_WALKS} theta "
+          f"uniform in the box (seed {seed}); bound: depth x (n_theta + 1) multiply-adds.\n")
+    print("| problem | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | table bytes "
+          "| / formula | n_theta | Python tree walk (us) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    problems = dict((label.split(" ")[1].strip("()"), problem) for label, problem in pop_problems())
+    for name in names:
+        problem = problems[name]
+        partition, enumeration = cached_partition(problem, f"{name}-{_problem_hash(problem)}")
+        tree, build = _timed_tree(partition, np.eye(1, problem.n_z), np.zeros((1, problem.n_theta)),
+                                  [-np.inf], [np.inf])
+        thetas = np.random.default_rng(seed).uniform(problem.lb, problem.ub, size=(PYTHON_WALKS, problem.n_theta))
+        walk = min(timeit.repeat(lambda: [tree.leaf(theta) for theta in thetas], number=1,
+                                 repeat=PYTHON_REPEATS)) / PYTHON_WALKS
+        stats = tree.stats()
+        formula = _formula_bytes(stats, problem.n_theta, 1)
+        print(f"| {name} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | "
+              f"{stats['depth']} | {stats['nodes']} | {stats['table_bytes']} | {stats['table_bytes'] / formula:.2f} "
+              f"| {problem.n_theta} | {walk * 1e6:.1f} |", flush=True)
+    print()
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--horizons", type=int, nargs="*", default=list(LARGE_HORIZONS),
                         help="cart-pole control horizons of the larger partitions (none: skip them)")
+    parser.add_argument("--pop", nargs="*", default=list(LARGE_POP),
+                        help="POP mpQP1 problems (by name) of the larger partitions (none: skip them)")
+    parser.add_argument("--skip-controllers", action="store_true",
+                        help="only the larger partitions, not the committed controllers against online solvers")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="empc_bench_") as build_dir:
-        for name in CONTROLLERS:
-            benchmark(name, args.seed, build_dir)
+        if not args.skip_controllers:
+            for name in CONTROLLERS:
+                benchmark(name, args.seed, build_dir)
         if args.horizons:
             large(args.seed, build_dir, args.horizons)
+        if args.pop:
+            large_pop(args.seed, args.pop)
 
 
 if __name__ == "__main__":

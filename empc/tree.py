@@ -43,10 +43,21 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    the cell is cut along the facets of its smallest region r; once all of them are on the path, the
    cell lies in r and is r's leaf (r wins overlaps).
 
-Scale. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals (a deterministic sample beyond); sweeps
-are vectorised over blocks of at most ``_BLOCK`` entries. LPs are solved only for regions whose ball
-fails, vertices only for the parts a hyperplane cuts. The table-size budget is checked before building
-(against the smallest tree possible, n_laws - 1 nodes) and at every node.
+Scale. The exact parts cost a Qhull call for every part a node's hyperplane cuts, and on large
+partitions most nodes cut many (cart-pole: 3 nodes per region at 99 regions, 18 at 331, 43 at 579; the
+exact build took 59 s of CPU at 331 regions). So in a partition of more than ``_EXACT_PARTITION``
+regions, a node of more than ``_EXACT_REGIONS`` regions is split coarsely: the sweep of step 3 over a
+deterministic sample of ``_COARSE_DIRECTIONS`` facet normals (plus the axes and principal axes), on the
+vertex sets the regions had when an ancestor last clipped them (a superset of each part, so the sides
+stay conservative and each child still gets fewer regions than the node), without recomputing
+vertices. Step 4's balls and LPs still drop the regions that miss the cell. The first node at or below
+``_EXACT_REGIONS`` regions clips its parts by all the hyperplanes since (step 2) and the construction
+goes on exactly below it. Smaller partitions (the shipped controllers) are built exactly throughout,
+where that gives the smallest depth in seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals
+(a deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs
+are solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The
+table-size budget is checked before building (against the smallest tree possible, n_laws - 1 nodes)
+and at every node.
 """
 
 from __future__ import annotations
@@ -67,6 +78,15 @@ from .mpqp.polytope import LPCounter, to_scaled, vertices
 
 #: At most this many facet normals are swept at one node (a deterministic sample beyond).
 _MAX_DIRECTIONS = 2048
+
+#: Partitions of at most this many regions are built exactly throughout (the construction's steps 2-4).
+_EXACT_PARTITION = 256
+
+#: In a larger partition, nodes of more regions than this are split coarsely (module docstring, Scale).
+_EXACT_REGIONS = 16
+
+#: Normals sampled among the facets of a coarsely split node (besides the axes and principal axes).
+_COARSE_DIRECTIONS = 64
 
 #: Sample points, uniform in the box, that weigh the splits by the volume of each law.
 _SAMPLES = 4096
@@ -413,6 +433,7 @@ class _Builder:
     def __init__(self, regions, labels, budget, c, s):
         self.labels = labels
         self.budget = budget
+        self.exact_regions = _EXACT_REGIONS if len(regions) > _EXACT_PARTITION else len(regions)
         self.rng = np.random.default_rng(0)
         self.lp = LPCounter()
         self.n = len(c)
@@ -458,12 +479,14 @@ class _Builder:
         root = [0]
         depth = np.min(self.hb[:, None] - self.Gb @ self.cheb.T, axis=0)
         # (the parent's child slot as list and index, regions, a ball (centre, radius) in each region's
-        # part of the cell, path of (normal, offset, side, facet hyperplane or -1))
+        # part of the cell, their vertex sets, the sample points in the cell, path of (normal, offset,
+        # side, facet hyperplane or -1), how many of the last hyperplanes of the path the balls and
+        # vertex sets do not account for yet: coarse splits leave them to the first exact node)
         everything = np.arange(len(self.labels))
         stack = [(root, 0, everything, self.cheb, np.minimum(self.radius, depth), list(self.vertices),
-                  np.flatnonzero(self.point_law >= 0), ())]
+                  np.flatnonzero(self.point_law >= 0), (), 0)]
         while stack:
-            slot, index, S, W, rho, V, X, path = stack.pop()
+            slot, index, S, W, rho, V, X, path, fresh = stack.pop()
             if path:
                 S, W, rho, V = self._meeting_cell(S, W, rho, V, path)
                 laws = np.unique(self.labels[S])
@@ -471,13 +494,17 @@ class _Builder:
                     if len(laws):
                         slot[index] = -(int(laws[0]) + 1)
                     continue
-                W, rho, V = self._clip(S, W, rho, V, path)
-            split = self._best(S, V, X)
+            split = self._best(S, V, X, _COARSE_DIRECTIONS) if len(S) > self.exact_regions else None
             if split is None:
-                split = self._facet_split(S, V, path)
-                if isinstance(split, int):
-                    slot[index] = split
-                    continue
+                if fresh:
+                    W, rho, V = self._clip(S, W, rho, V, path, fresh)
+                    fresh = 0
+                split = self._best(S, V, X)
+                if split is None:
+                    split = self._facet_split(S, V, path)
+                    if isinstance(split, int):
+                        slot[index] = split
+                        continue
             a, b, j, inL, inR = split
             node = nodes.add(a, b)
             self.budget(len(nodes))
@@ -491,7 +518,7 @@ class _Builder:
                 if len(laws) > 1:
                     children.append((child_slot, node, S[inside], W[inside], rho[inside],
                                      [V[k] for k in np.flatnonzero(inside)], X[left != side],
-                                     path + ((a, b, side, j),)))
+                                     path + ((a, b, side, j),), fresh + 1))
             stack.extend(reversed(children))                  # left subtree first: pre-order
         return nodes, root[0]
 
@@ -513,20 +540,19 @@ class _Builder:
         keep = np.flatnonzero(rho > tol.REDUNDANCY)
         return S[keep], W[keep], rho[keep], [V[k] for k in keep]
 
-    def _clip(self, S, W, rho, V, path):
-        """(W, rho, V) with V the vertex sets of the regions' parts in the cell, from those in the
-        parent's cell: a part the last hyperplane cuts is recomputed from the facets of the parent's
-        part and that hyperplane, about its Chebyshev centre (which gives a new ball W, rho). Should
-        Qhull fail, the parent's vertices stay: a superset, so the sides stay conservative."""
-        a, b, side, _ = path[-1]
-        sign = 1 - 2 * side
+    def _clip(self, S, W, rho, V, path, fresh):
+        """(W, rho, V) with V the vertex sets of the regions' parts in the cell, from those before the
+        last ``fresh`` hyperplanes of the path: a part they cut is recomputed from its facets and the
+        cutting hyperplanes, about its Chebyshev centre (which gives a new ball W, rho). Should Qhull
+        fail, the old vertices stay: a superset, so the sides stay conservative."""
         Gc, hc = _cell(self.Gb, self.hb, path)
         W, rho, V = W.copy(), rho.copy(), list(V)
         for k, r in enumerate(S):
-            if np.max(sign * (V[k] @ a - b)) > tol.REDUNDANCY:
+            cut = np.max(Gc[len(hc) - fresh:] @ V[k].T - hc[len(hc) - fresh:, None], axis=1) > tol.REDUNDANCY
+            if cut.any():
                 G, h = np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc])
                 facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
-                facet[-1] = True
+                facet[len(h) - fresh:] |= cut
                 centre, radius = self._ball(G[facet], h[facet])
                 if radius > rho[k]:
                     W[k], rho[k] = centre, radius
@@ -562,26 +588,26 @@ class _Builder:
             hi[i:i + step] = np.maximum.reduceat(P, seg, axis=0).T
         return lo, hi
 
-    def _directions(self, S):
+    def _directions(self, S, count=_MAX_DIRECTIONS):
         """Normals to sweep at a node of regions S: the facet normals of S (a deterministic sample of
-        _MAX_DIRECTIONS beyond that), the axes and the principal axes of the regions' centres."""
+        ``count`` beyond that), the axes and the principal axes of the regions' centres."""
         planes = np.unique(np.concatenate([self.facets[r][0] for r in S]))
-        if len(planes) > _MAX_DIRECTIONS:
-            planes = np.sort(self.rng.choice(planes, _MAX_DIRECTIONS, replace=False))
+        if len(planes) > count:
+            planes = np.sort(self.rng.choice(planes, count, replace=False))
         centres = self.cheb[S] - self.cheb[S].mean(axis=0)
         principal = np.linalg.svd(centres, full_matrices=False)[2]
         principal *= np.where(principal[np.arange(len(principal)), np.argmax(np.abs(principal), axis=1)] < 0,
                               -1.0, 1.0)[:, None]
         return np.vstack([self.A[planes], np.eye(self.n), principal])
 
-    def _best(self, S, V, X):
+    def _best(self, S, V, X, directions=_MAX_DIRECTIONS):
         """The admissible hyperplane a't = b that best splits the regions S, with sample points X in
         the cell (module docstring): (a, b, -1, inL, inR), or None."""
         laws, law = np.unique(self.labels[S], return_inverse=True)
         n_laws = len(laws)
         X = X[np.isin(self.point_law[X], laws)]               # points of the cell's laws
         point_law = np.searchsorted(laws, self.point_law[X])
-        D = self._directions(S)
+        D = self._directions(S, directions)
         best_key, best = None, None
         step = max(1, _BLOCK // (2 * (len(S) + n_laws) + len(X)))
         for i in range(0, len(D), step):

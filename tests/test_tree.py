@@ -195,6 +195,48 @@ def test_cartpole_tree_size(cartpole):
     assert cartpole.tree.n_nodes <= 5 * len(cartpole.partition)
 
 
+@pytest.fixture(scope="module")
+def coarse_case():
+    """A random mpQP of 201 regions (3 parameters) built as a large partition (more regions than
+    _EXACT_PARTITION, lowered to 64): nodes of more than _EXACT_REGIONS regions are split coarsely. The
+    sweeps of the first build are recorded; a second build checks determinism."""
+    problem = random_mpqp(7, 6, 3, 20)
+    partition = empc.solve_mpqp(problem)
+    sweeps = []
+    best = empc.tree._Builder._best
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(empc.tree, "_EXACT_PARTITION", 64)
+        with pytest.MonkeyPatch.context() as record:
+            record.setattr(empc.tree._Builder, "_best", lambda self, S, V, X, *count:
+                           sweeps.append((len(S), *count)) or best(self, S, V, X, *count))
+            case = make_case(problem, np.eye(1, 6), np.zeros((1, 3)), [-0.5], [0.5], partition)
+        again = build_tree(partition, case.Uz, case.Ut, case.u_min, case.u_max)
+    return case, again, sweeps
+
+
+def test_coarse_splits_locate_the_law(coarse_case):
+    # leaves reached through coarse splits (unclipped parts, sampled normals) still hold one law
+    case, _, sweeps = coarse_case
+    assert len(case.partition) > 64
+    coarse = [s[0] for s in sweeps if s[1:] == (empc.tree._COARSE_DIRECTIONS,)]
+    exact = [s[0] for s in sweeps if s[1:] == ()]
+    assert coarse and exact and min(coarse) > empc.tree._EXACT_REGIONS >= max(exact)
+    tree, partition = case.tree, case.partition
+    deep = 0
+    for theta in box_samples(case.problem, 5000, seed=9):
+        i = partition.locate(theta)
+        if i is not None and partition.violations(theta)[i] < -1e-6:
+            deep += 1
+            assert tree.leaf(theta) == tree.region_law[i]
+    assert deep >= 2000
+
+
+def test_coarse_build_is_deterministic(coarse_case):
+    case, again, _ = coarse_case
+    for name in ("node_a", "node_b", "node_left", "node_right"):
+        assert getattr(case.tree, name).tobytes() == getattr(again, name).tobytes()
+
+
 def test_vertices_recentre_when_qhull_gives_points_at_infinity(monkeypatch):
     # a centre (numerically) on the boundary makes Qhull return dual points at infinity, not an error
     real = polytope.HalfspaceIntersection
