@@ -22,11 +22,15 @@ box with a fixed seed, and every method runs on (a prefix of) that same pool:
   the next, so its errors vary a little from run to run.
 
 Prints one markdown table per controller: time per evaluation, ratio to the generated C and the largest
-|u - u_C| on theta inside Theta_f. Then one row per control horizon of cartpole_2n's spec (``--horizons``,
-default 5 .. 9, 99 .. ~1000 regions): regions, laws, enumeration and tree build time, depth, nodes,
-table bytes against nodes x (n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound
-kernel. Partitions are cached in ``benchmarks/.cache/`` (gitignored), keyed by the spec and the
-enumerator's sources. Times are wall-clock on this machine; compare them within one run.
+|u - u_C| on theta inside Theta_f (``--skip-controllers`` leaves them out). Then one row per control
+horizon of cartpole_2n's spec (``--horizons``, default 5 .. 9, 99 .. 993 regions; horizon 10 does not
+enumerate yet): regions, laws, enumeration and tree build time, depth, nodes, table bytes against nodes x
+(n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound kernel. Then one row per
+POP mpQP1 problem (``--pop``, default pop_mpqp1_001 and pop_mpqp1_005, 3529 and 10,289 regions) for
+the law u0 = z_1: the same tree columns, and the tree walk timed in Python, since without a spec there
+is no generated C. Partitions are cached in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or
+the problem's matrices) and the enumerator's sources. Tree build times are CPU seconds (numpy on one
+thread), the others wall-clock on this machine; compare them within one run.
 """
 
 from __future__ import annotations
@@ -495,7 +499,7 @@ def large_pop(seed, names):
     spec, hence no generated C (the C renders a spec's controller): the walk is timed in Python."""
     print("### Larger partitions: POP mpQP1 (u0 = z_1, no input bounds)\n")
     print(f"No spec, so no generated C: the tree walk is ``Tree.leaf`` in Python on {PYTHON_WALKS} theta "
-          f"uniform in the box (seed {seed}); bound: depth x (n_theta + 1) multiply-adds.\n")
+          f"uniform in the box (seed {seed}).\n")
     print("| problem | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | table bytes "
           "| / formula | n_theta | Python tree walk (us) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

@@ -480,8 +480,8 @@ class _Builder:
         depth = np.min(self.hb[:, None] - self.Gb @ self.cheb.T, axis=0)
         # (the parent's child slot as list and index, regions, a ball (centre, radius) in each region's
         # part of the cell, their vertex sets, the sample points in the cell, path of (normal, offset,
-        # side, facet hyperplane or -1), how many of the last hyperplanes of the path the balls and
-        # vertex sets do not account for yet: coarse splits leave them to the first exact node)
+        # side, facet hyperplane or -1), how many of the last hyperplanes of the path the vertex sets
+        # do not account for yet: coarse splits leave the clipping to the first exact node)
         everything = np.arange(len(self.labels))
         stack = [(root, 0, everything, self.cheb, np.minimum(self.radius, depth), list(self.vertices),
                   np.flatnonzero(self.point_law >= 0), (), 0)]
@@ -547,8 +547,9 @@ class _Builder:
         fail, the old vertices stay: a superset, so the sides stay conservative."""
         Gc, hc = _cell(self.Gb, self.hb, path)
         W, rho, V = W.copy(), rho.copy(), list(V)
+        new = slice(len(hc) - fresh, None)                   # the rows of those hyperplanes
         for k, r in enumerate(S):
-            cut = np.max(Gc[len(hc) - fresh:] @ V[k].T - hc[len(hc) - fresh:, None], axis=1) > tol.REDUNDANCY
+            cut = np.max(Gc[new] @ V[k].T - hc[new, None], axis=1) > tol.REDUNDANCY
             if cut.any():
                 G, h = np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc])
                 facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
