@@ -28,9 +28,11 @@ enumerate yet): regions, laws, enumeration and tree build time, depth, nodes, ta
 (n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound kernel. Then one row per
 POP mpQP1 problem (``--pop``, default pop_mpqp1_001 and pop_mpqp1_005, 3529 and 10,289 regions) for
 the law u0 = z_1: the same tree columns, and the tree walk timed in Python, since without a spec there
-is no generated C. Partitions are cached in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or
-the problem's matrices) and the enumerator's sources. Tree build times are CPU seconds (numpy on one
-thread), the others wall-clock on this machine; compare them within one run.
+is no generated C. These builds are long (horizon 9: about 9 min of CPU; pop_mpqp1_001: over 480,000
+nodes and 20 min, unfinished when measured): ``--pop`` with no names skips them. Partitions are cached
+in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or the problem's matrices) and the
+enumerator's sources. Tree build times are CPU seconds (numpy on one thread), the others wall-clock on
+this machine; compare them within one run.
 """
 
 from __future__ import annotations
