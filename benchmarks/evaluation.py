@@ -26,10 +26,11 @@ Prints one markdown table per controller: time per evaluation, ratio to the gene
 horizon of cartpole_2n's spec (``--horizons``, default 5 .. 9, 99 .. 993 regions; horizon 10 does not
 enumerate yet): regions, laws, enumeration and tree build time, depth, nodes, table bytes against nodes x
 (n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound kernel. Then one row per
-POP mpQP1 problem (``--pop``, default pop_mpqp1_001 and pop_mpqp1_005, 3529 and 10,289 regions) for
+POP mpQP1 problem (``--pop``, default pop_mpqp1_013 and pop_mpqp1_041, 391 and 523 regions) for
 the law u0 = z_1: the same tree columns, and the tree walk timed in Python, since without a spec there
-is no generated C. These builds are long (horizon 9: about 9 min of CPU; pop_mpqp1_001: over 480,000
-nodes and 20 min, unfinished when measured): ``--pop`` with no names skips them. Partitions are cached
+is no generated C. Larger builds are long (horizon 9: about 9 min of CPU; pop_mpqp1_012, 1047 regions:
+4 min; pop_mpqp1_001, 3529 regions: over 480,000 nodes and 20 min, unfinished when measured):
+``--pop`` with no names skips these rows. Partitions are cached
 in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or the problem's matrices) and the
 enumerator's sources. Tree build times are CPU seconds (numpy on one thread), the others wall-clock on
 this machine; compare them within one run.
@@ -419,7 +420,7 @@ def benchmark(name, seed, build_dir):
 
 CACHE = ROOT / "benchmarks" / ".cache"
 LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. ~1000 regions (10 fails to enumerate)
-LARGE_POP = ("pop_mpqp1_001", "pop_mpqp1_005")   # POP mpQP1 problems of 3529 and 10,289 regions
+LARGE_POP = ("pop_mpqp1_013", "pop_mpqp1_041")   # POP mpQP1 problems of 391 and 523 regions
 PYTHON_WALKS = 10_000       # theta per Python tree walk timing
 
 
