@@ -23,8 +23,8 @@ box with a fixed seed, and every method runs on (a prefix of) that same pool:
 
 Prints one markdown table per controller: time per evaluation, ratio to the generated C and the largest
 |u - u_C| on theta inside Theta_f (``--skip-controllers`` leaves them out). Then one row per control
-horizon of cartpole_2n's spec (``--horizons``, default 5 .. 9, 99 .. 993 regions; horizon 10 does not
-enumerate yet): regions, laws, enumeration and tree build time, depth, nodes, table bytes against nodes x
+horizon of cartpole_2n's spec (``--horizons``, default 5 .. 9, 99 .. 993 regions; horizon 10 has 1615,
+whose tree takes long): regions, laws, enumeration and tree build time, depth, nodes, table bytes against nodes x
 (n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound kernel. Then one row per
 POP mpQP1 problem (``--pop``, default pop_mpqp1_013 and pop_mpqp1_041, 391 and 523 regions) for
 the law u0 = z_1: the same tree columns, and the tree walk timed in Python, since without a spec there
@@ -419,7 +419,7 @@ def benchmark(name, seed, build_dir):
 # -- larger partitions ------------------------------------------------------------------------------
 
 CACHE = ROOT / "benchmarks" / ".cache"
-LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. ~1000 regions (10 fails to enumerate)
+LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. 993 regions
 LARGE_POP = ("pop_mpqp1_013", "pop_mpqp1_041")   # POP mpQP1 problems of 391 and 523 regions
 PYTHON_WALKS = 10_000       # theta per Python tree walk timing
 

@@ -305,9 +305,10 @@ def minimal_form(lp: LPCounter, G, g, center):
 def _proves_bound(A, b, a, lam, limit, residual=1e-12):
     """Whether LP multipliers prove a'x <= limit on {A x <= b} (Farkas): with y >= 0 on the rows S
     where lam is positive (rows with lam = 0 take no part) and r = A_S' y - a,
-    a'x = y'A_S x - r'x <= y'b_S + |r|_1 |x|_inf. These sets lie within a few times the [-1, 1] box; |x|_inf <= 100 is taken for DAQP's own multipliers
-    (residual up to 1e-4), and the bound is decided with multipliers refitted on S (normal equations,
-    else NNLS) to ``residual`` when that does not settle it."""
+    a'x = y'A_S x - r'x <= y'b_S + |r|_1 |x|_inf. These sets lie within a few times the [-1, 1] box;
+    |x|_inf <= 100 is taken for DAQP's own multipliers (residual up to 1e-4), and the bound is decided
+    with multipliers refitted on S (normal equations, else NNLS) to ``residual`` when that does not
+    settle it."""
     y = np.maximum(lam, 0.0)
     r = np.abs(A.T @ y - a).sum()
     if r <= 1e-4 and y @ b + 100.0 * r <= limit:
