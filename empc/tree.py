@@ -52,8 +52,14 @@ vertex sets the regions had when an ancestor last clipped them (a superset of ea
 stay conservative and each child still gets fewer regions than the node), without recomputing
 vertices. Step 4's balls and LPs still drop the regions that miss the cell. The first node at or below
 ``_EXACT_REGIONS`` regions clips its parts by all the hyperplanes since (step 2) and the construction
-goes on exactly below it. Smaller partitions (the shipped controllers) are built exactly throughout,
-where that gives the smallest depth in seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals
+goes on exactly below it; so does a node whose best coarse split leaves a child more than
+``_COARSE_PROGRESS`` of its regions (many cart-pole regions meet along one face, and on their unclipped
+sets each coarse split peeled off one region: depth 69 at 331 regions, 41 with the rule). A larger partition draws no sample points either: its splits follow Tøndel's
+criteria throughout, since the volume weights buy a smaller expected depth with a larger worst case,
+which on large partitions grew without bound (POP mpQP1 at 391 / 523 / 1047 regions: depth 62 / 100 /
+401 with the weights, 14 / 17 / 30 without, built in half the time). Smaller partitions (the shipped
+controllers) are built exactly throughout, with the weights, where that gives the smallest depth in
+seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals
 (a deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs
 are solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The
 table-size budget is checked before building (against the smallest tree possible, n_laws - 1 nodes)
@@ -84,6 +90,10 @@ _EXACT_PARTITION = 256
 
 #: In a larger partition, nodes of more regions than this are split coarsely (module docstring, Scale).
 _EXACT_REGIONS = 16
+
+#: A coarse split that leaves a child more than this fraction of the node's regions is dropped for
+#: an exact one (module docstring, Scale).
+_COARSE_PROGRESS = 0.9
 
 #: Normals sampled among the facets of a coarsely split node (besides the axes and principal axes).
 _COARSE_DIRECTIONS = 64
@@ -454,8 +464,9 @@ class _Builder:
         ends = np.cumsum([len(h) for h in self.h])
         self.facets = list(zip(np.split(row_plane, ends[:-1]), np.split(row_sign, ends[:-1])))
         self.vertices = corners
-        self.points = self.rng.uniform(-1.0, 1.0, (_SAMPLES, self.n))
-        self.point_law = self._point_laws()
+        samples = _SAMPLES if len(regions) <= _EXACT_PARTITION else 0     # (module docstring, Scale)
+        self.points = self.rng.uniform(-1.0, 1.0, (samples, self.n))
+        self.point_law = self._point_laws() if samples else np.zeros(0, dtype=np.int64)
 
     def _point_laws(self):
         """The law at each sample point: of the region among its _NEAREST nearest Chebyshev centres it
@@ -495,6 +506,8 @@ class _Builder:
                         slot[index] = -(int(laws[0]) + 1)
                     continue
             split = self._best(S, V, X, _COARSE_DIRECTIONS) if len(S) > self.exact_regions else None
+            if split is not None and max(split[3].sum(), split[4].sum()) > _COARSE_PROGRESS * len(S):
+                split = None                  # the unclipped sets no longer tell the regions apart
             if split is None:
                 if fresh:
                     W, rho, V = self._clip(S, W, rho, V, path, fresh)

@@ -231,6 +231,13 @@ def test_coarse_splits_locate_the_law(coarse_case):
     assert deep >= 2000
 
 
+def test_coarse_build_bounds_the_worst_case_depth(coarse_case):
+    # large partitions split by Tøndel's worst-case criteria (no volume weights): the depth stays
+    # within twice log2 of the laws (37 with the volume weights on this partition)
+    tree = coarse_case[0].tree
+    assert tree.depth <= 2 * np.ceil(np.log2(tree.n_laws))
+
+
 def test_coarse_build_is_deterministic(coarse_case):
     case, again, _ = coarse_case
     for name in ("node_a", "node_b", "node_left", "node_right"):

@@ -351,7 +351,8 @@ def vertices(lp, G, h, center, joggle=True):
     halfspaces = np.hstack([G, -h[:, None]])
 
     def intersect(center, options=None):
-        V = HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections
+        with np.errstate(divide="ignore", invalid="ignore"):      # non-finite points are caught below
+            V = HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections
         if not np.all(np.isfinite(V)):      # a centre on the boundary: dual points at infinity
             raise QhullError("non-finite vertices")
         return np.unique(V, axis=0)
