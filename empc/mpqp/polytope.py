@@ -21,6 +21,7 @@ from .. import tolerances as tol
 _EQUALITY = 5          # DAQP's sense flag of an equality row
 _DAQP_FEASIBILITY = 1e-8   # largest row violation accepted from DAQP
 _INF = 1e30                # an infinite bound, for DAQP and HiGHS (which takes >= 1e20 as infinite)
+_max, _sum = np.maximum.reduce, np.add.reduce     # ndarray.max and .sum without their Python wrappers
 
 
 class LPCounter:
@@ -67,13 +68,12 @@ class LPCounter:
                                       primal_tol=tol.LP, eps_prox=1e-6)
         # DAQP may report an optimum that violates rows (seen at 1e-1 on ill-scaled Chebyshev LPs):
         # only a point that satisfies the rows is taken.
-        x = np.asarray(x)
         if flag >= 1:
             Ax = A @ x
-            if (Ax - hi).max() > _DAQP_FEASIBILITY or (A_eq is not None and (lo - Ax).max() > _DAQP_FEASIBILITY):
+            if _max(Ax - hi) > _DAQP_FEASIBILITY or (A_eq is not None and _max(lo - Ax) > _DAQP_FEASIBILITY):
                 flag = 0
         if duals:
-            return (x, np.asarray(info["lam"])[:len(b_ub)]) if flag >= 1 else (None, None)
+            return (x, info["lam"][:len(b_ub)]) if flag >= 1 else (None, None)
         if flag >= 1:
             return x
         # DAQP also reports thin but feasible sets (width ~1e-7) as infeasible: HiGHS decides.
@@ -150,12 +150,19 @@ def normalise(G, g):
     Returns (G, g, kept) with kept the indices of the rows that remain, or None when a constant row
     0 <= g_i < 0 makes the set empty.
     """
-    norms = np.linalg.norm(G, axis=1)
+    norms = row_norms(G)
     constant = norms <= tol.ZERO_ROW
+    if not constant.any():
+        return G / norms[:, None], g / norms, np.arange(len(g))
     if np.any(g[constant] < -tol.REDUNDANCY):
         return None
     kept = np.flatnonzero(~constant)
     return G[kept] / norms[kept, None], g[kept] / norms[kept], kept
+
+
+def row_norms(G):
+    """Euclidean norms of the rows of G: np.linalg.norm(G, axis=1) without its argument handling."""
+    return np.sqrt(_sum(G * G, axis=1))
 
 
 def to_scaled(E, e, c, s):
@@ -168,7 +175,10 @@ def to_scaled(E, e, c, s):
 
 def same_hyperplane(G, g, normal, offset, close=1e3 * tol.SAME_HYPERPLANE):
     """Which unit-norm rows of {G x <= g} are the hyperplane normal'x = offset (same orientation)."""
-    return (np.max(np.abs(G - normal), axis=1) <= close) & (np.abs(g - offset) <= close)
+    same = np.abs(g - offset) <= close
+    if same.any():              # the offsets first: they rule out all rows but a few
+        same[same] = _max(np.abs(G[same] - normal), axis=1) <= close
+    return same
 
 
 def group_parallel(G, g):
@@ -179,7 +189,7 @@ def group_parallel(G, g):
     """
     pairs = _close_pairs(G, tol.SAME_HYPERPLANE)
     if len(pairs) == 0:                                     # no two rows share a normal
-        return [(i, np.array([i])) for i in range(len(G))]
+        return list(zip(range(len(G)), np.arange(len(G))[:, None]))
     close = [[] for _ in range(len(G))]
     for i, j in pairs.tolist():
         close[i].append(j)
@@ -201,8 +211,12 @@ def _close_pairs(G, close):
     only pairs above 1 - 1e-12 - n close are compared), for more by a k-d tree."""
     if len(G) > 256:
         return cKDTree(G).query_pairs(close, p=np.inf, output_type="ndarray")
-    i, j = np.nonzero(np.triu(G @ G.T > 1.0 - 1e-12 - G.shape[1] * close, 1))
-    near = np.max(np.abs(G[i] - G[j]), axis=1, initial=0.0) <= close
+    i, j = np.nonzero(G @ G.T > 1.0 - 1e-12 - G.shape[1] * close)
+    upper = i < j
+    if not upper.any():
+        return np.zeros((0, 2), dtype=int)
+    i, j = i[upper], j[upper]
+    near = _max(np.abs(G[i] - G[j]), axis=1) <= close
     return np.column_stack([i[near], j[near]])
 
 
@@ -220,7 +234,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
         x0, N = _hyperplane_basis(np.reshape(E, -1), float(np.reshape(e, -1)[0]))
         g = g - G @ x0
         G = G @ N
-    weights = np.linalg.norm(G, axis=1)
+    weights = row_norms(G)
     parallel = weights <= tol.ZERO_ROW          # rows parallel to the hyperplane: constant on it
     if parallel.any():
         if np.any(g[parallel] < -tol.LP):
@@ -232,7 +246,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
     else:
         A = np.zeros((m + 1, k + 1))              # rows G w + |G_i| r <= g, and r <= radius_cap
         A[:m, :k], A[:m, k], A[m, k] = G, weights, 1.0
-        b = np.append(g, radius_cap)
+        b = np.concatenate([g, [radius_cap]])
         top = A[m]
         y, lam = lp.solve(-top, A, b, duals=True)
         if y is None or (y[k] < 1e3 * tol.MIN_RADIUS
@@ -268,8 +282,8 @@ def minimal_form(lp: LPCounter, G, g, center):
     m = len(G)
     slack = g - G @ center
     gram = G @ G.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        hit = np.where(gram > 1e-12, slack[:, None] / gram, np.inf)     # hit[j, i]: ray along G_i meets row j
+    # hit[j, i]: where the ray along G_i meets row j
+    hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
     first = np.argmin(hit, axis=0)
     if m > 1:
         two = np.partition(hit, 1, axis=0)
@@ -281,20 +295,21 @@ def minimal_form(lp: LPCounter, G, g, center):
     keep = np.ones(m, dtype=bool)
     G = np.ascontiguousarray(G, dtype=float)
     bound = np.array(g, dtype=float)          # rows found redundant are switched off (infinite bound)
-    for i in np.flatnonzero(~facet):
-        bound[i] = g[i] + 1.0                 # row i relaxed: max G_i x over the others, bounded
-        x, lam = lp.solve(-G[i], G, bound, duals=True)
+    cost, relaxed, beyond, inside = -G, g + 1.0, g + tol.REDUNDANCY, g + tol.LP
+    for i in np.flatnonzero(~facet).tolist():
+        bound[i] = relaxed[i]                 # row i relaxed: max G_i x over the others, bounded
+        x, lam = lp.solve(cost[i], G, bound, duals=True)
         keep[i] = False
         if x is not None:
             Gx = G @ x
-            if Gx[i] > g[i] + tol.REDUNDANCY and np.all(Gx[keep] <= g[keep] + tol.LP):
+            if Gx[i] > beyond[i] and (Gx <= inside)[keep].all():
                 keep[i] = True                # a feasible point beyond row i: certainly a facet
                 bound[i] = g[i]
                 continue
             lam[~keep] = 0.0                  # multipliers on the other rows only
-        if x is None or not _proves_bound(G, g, G[i], lam, g[i] + tol.REDUNDANCY):
-            x = lp.solve(-G[i], G, bound, exact=True)      # DAQP's approximate optimum decides nothing
-            if x is not None and G[i] @ x > g[i] + tol.REDUNDANCY:
+        if x is None or not _proves_bound(G, g, G[i], lam, beyond[i]):
+            x = lp.solve(cost[i], G, bound, exact=True)    # DAQP's approximate optimum decides nothing
+            if x is not None and G[i] @ x > beyond[i]:
                 keep[i] = True
                 bound[i] = g[i]
                 continue
@@ -310,7 +325,7 @@ def _proves_bound(A, b, a, lam, limit, residual=1e-12):
     with multipliers refitted on S (normal equations, else NNLS) to ``residual`` when that does not
     settle it."""
     y = np.maximum(lam, 0.0)
-    r = np.abs(A.T @ y - a).sum()
+    r = _sum(np.abs(A.T @ y - a))
     if r <= 1e-4 and y @ b + 100.0 * r <= limit:
         return True
     S = np.flatnonzero(y > 0)

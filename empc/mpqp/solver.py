@@ -101,6 +101,8 @@ class _Enumerator:
         self.M[theta_only] = 0.0
         self.m, self.n = len(d), n
         self.usable = ~vacuous
+        self.dD = np.column_stack([self.d, self.D])                 # [d_i, D_i] by constraint
+        self.box = np.vstack([np.eye(n), -np.eye(n)]), np.concatenate([np.arange(n), -1 - np.arange(n)])
 
     # -- one active set -------------------------------------------------------------------------------
 
@@ -127,17 +129,18 @@ class _Enumerator:
         G, g, kept = normal
         kinds, index = kinds[kept], index[kept]
         # Rows the box [-1, 1]^n implies are dropped without an LP.
-        implied = (kinds != BOX) & (np.abs(G).sum(axis=1) <= g - tol.REDUNDANCY)
-        G, g, kinds, index = G[~implied], g[~implied], kinds[~implied], index[~implied]
+        needed = (kinds == BOX) | (np.abs(G).sum(axis=1) > g - tol.REDUNDANCY)
+        G, g, kinds, index = G[needed], g[needed], kinds[needed], index[needed]
         groups = group_parallel(G, g)
         reps = np.array([grp[0] for grp in groups], dtype=int)
-        center, radius = chebyshev(self.lp, G[reps], g[reps])
+        G, g = G[reps], g[reps]
+        center, radius = chebyshev(self.lp, G, g)
         if center is None or radius < tol.MIN_RADIUS:
             self.rejected.add(key)
             return None
-        facets = minimal_form(self.lp, G[reps], g[reps], center)
+        facets = minimal_form(self.lp, G, g, center)
         tags = [tuple(zip(kinds[groups[f][1]].tolist(), index[groups[f][1]].tolist())) for f in facets]
-        return _Candidate(key, G[reps[facets]], g[reps[facets]], tags, lam, QR, Kz, kz, center, radius)
+        return _Candidate(key, G[facets], g[facets], tags, lam, QR, Kz, kz, center, radius)
 
     def _rows(self, key):
         """Half-spaces of the region of ``key`` (unnormalised), its multipliers, the QR factors of
@@ -154,7 +157,7 @@ class _Enumerator:
             diag = np.abs(np.diag(R))
             if diag.min() <= tol.RANK * max(1.0, diag.max()):
                 return None
-            Y = lapack.dtrtrs(R, np.column_stack([d[list(key)], D[list(key)]]), trans=1)[0]
+            Y = lapack.dtrtrs(R, self.dD[list(key)], trans=1)[0]
             lam = -lapack.dtrtrs(R, Y)[0]                       # lambda = lam[:, 0] + lam[:, 1:] t
             V = Q @ Y                                           # v = V[:, 0] + V[:, 1:] t
             lam_norm = np.abs(lam).max(axis=1)
@@ -166,11 +169,15 @@ class _Enumerator:
             lam = np.zeros((0, n + 1))
             V = np.zeros((M.shape[1], n + 1))
         MV = M[inactive] @ V
-        G = np.vstack([-lam[:, 1:], MV[:, 1:] - D[inactive], np.eye(n), -np.eye(n)])
-        g = np.concatenate([lam[:, 0], d[inactive] - MV[:, 0], np.ones(2 * n)])
-        kinds = np.concatenate([np.full(len(key), DUAL), np.full(len(inactive), PRIMAL),
-                                np.full(2 * n, BOX)])
-        index = np.concatenate([np.array(key, dtype=int), inactive, np.arange(n), -1 - np.arange(n)])
+        k, p = len(key), len(key) + len(inactive)        # rows: k dual, then primal up to p, then box
+        G, g = np.empty((p + 2 * n, n)), np.ones(p + 2 * n)
+        np.negative(lam[:, 1:], out=G[:k])
+        np.subtract(MV[:, 1:], D[inactive], out=G[k:p])
+        G[p:] = self.box[0]
+        g[:k] = lam[:, 0]
+        np.subtract(d[inactive], MV[:, 0], out=g[k:p])
+        kinds = np.repeat([DUAL, PRIMAL, BOX], [k, p - k, 2 * n])
+        index = np.concatenate([np.array(key, dtype=int), inactive, self.box[1]])
         # z = L^{-T} v - H^{-1}(f + F t)
         LinvT_V = lapack.dtrtrs(self.L, V, lower=1, trans=1)[0]
         Kz = LinvT_V[:, 1:] - self.Hinv_F
@@ -316,7 +323,7 @@ class _Enumerator:
             if self._adjacent(self._known_or_new(key), cand, f):
                 keys.append(key)
                 continue
-            wins = np.delete(ratios, n, axis=0)
+            wins = ratios[np.arange(len(ratios)) != n]
             wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])   # k's ratio smallest
             if wins_k is None:
                 continue
