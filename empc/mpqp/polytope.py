@@ -270,14 +270,16 @@ def _hyperplane_basis(a, offset):
     return (offset / norm) * u, N
 
 
-def minimal_form(lp: LPCounter, G, g, center):
+def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     """Indices of the non-redundant rows of {G x <= g} (unit-norm rows, no duplicates, bounded).
 
     Rays from the interior point ``center`` along each row's normal find most facets without an LP:
     the first hyperplane a ray meets, if it meets it alone, is a facet. Each remaining row costs one
     LP (DAQP): max G_i x over the other rows; a feasible point beyond g_i proves a facet, and
     redundancy is concluded only from a proof, the multipliers' Farkas certificate (:func:`_proves_bound`)
-    or HiGHS's optimum, since DAQP's approximate optimum may fall short of the maximum.
+    or HiGHS's optimum, since DAQP's approximate optimum may fall short of the maximum. With
+    ``in_box`` (the set lies in [-1, 1]^n) rows that the box and one other row imply by a margin
+    (:func:`_implied_in_box`) are dropped without their LP.
     """
     m = len(G)
     slack = g - G @ center
@@ -296,7 +298,13 @@ def minimal_form(lp: LPCounter, G, g, center):
     G = np.ascontiguousarray(G, dtype=float)
     bound = np.array(g, dtype=float)          # rows found redundant are switched off (infinite bound)
     cost, relaxed, beyond, inside = -G, g + 1.0, g + tol.REDUNDANCY, g + tol.LP
-    for i in np.flatnonzero(~facet).tolist():
+    undecided = np.flatnonzero(~facet)
+    implied = _implied_in_box(G, g, gram, undecided) if in_box else np.zeros(len(undecided), dtype=bool)
+    for i, box_implied in zip(undecided.tolist(), implied.tolist()):
+        if box_implied:                       # switched off in turn, as its LP would have found it
+            keep[i] = False
+            bound[i] = _INF
+            continue
         bound[i] = relaxed[i]                 # row i relaxed: max G_i x over the others, bounded
         x, lam = lp.solve(cost[i], G, bound, duals=True)
         keep[i] = False
@@ -315,6 +323,18 @@ def minimal_form(lp: LPCounter, G, g, center):
                 continue
         bound[i] = _INF                       # G_i x <= g_i proved from the other rows
     return np.flatnonzero(keep)
+
+
+def _implied_in_box(G, g, gram, rows, margin=1e3 * tol.REDUNDANCY):
+    """Which of ``rows`` the box [-1, 1]^n and one other row j imply by ``margin`` (well above the
+    LP's tolerances, so an LP finds these rows redundant too). For x in the box with G_j x <= g_j
+    and any mu >= 0, G_i x = mu G_j x + (G_i - mu G_j) x <= mu g_j + |G_i - mu G_j|_1 (weak duality);
+    j is the row most aligned with i, and mu = G_i'G_j, the coefficient of G_i's projection on it."""
+    aligned = gram[rows]
+    aligned[np.arange(len(rows)), rows] = -np.inf
+    j = np.argmax(aligned, axis=1)
+    mu = np.maximum(aligned[np.arange(len(rows)), j], 0.0)
+    return mu * g[j] + _sum(np.abs(G[rows] - mu[:, None] * G[j]), axis=1) <= g[rows] - margin
 
 
 def _proves_bound(A, b, a, lam, limit, residual=1e-12):

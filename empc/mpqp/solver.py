@@ -138,7 +138,7 @@ class _Enumerator:
         if center is None or radius < tol.MIN_RADIUS:
             self.rejected.add(key)
             return None
-        facets = minimal_form(self.lp, G, g, center)
+        facets = minimal_form(self.lp, G, g, center, in_box=True)
         tags = [tuple(zip(kinds[groups[f][1]].tolist(), index[groups[f][1]].tolist())) for f in facets]
         return _Candidate(key, G[facets], g[facets], tags, lam, QR, Kz, kz, center, radius)
 
@@ -425,7 +425,7 @@ class _Enumerator:
         reps = np.array([grp[0] for grp in groups], dtype=int)
         Gf, gf = rows[reps, :-1], rows[reps, -1]
         center, _ = chebyshev(self.lp, Gf, gf)
-        keep = minimal_form(self.lp, Gf, gf, center)
+        keep = minimal_form(self.lp, Gf, gf, center, in_box=True)
         feasible = _to_theta(Gf[keep], gf[keep], c, s)
         stats = {"regions": len(regions), "lps": self.lp.count, "exact_lps": self.lp.exact,
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
