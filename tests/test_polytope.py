@@ -6,7 +6,8 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import cKDTree
 
-from empc.mpqp.polytope import LPCounter, _close_pairs, _hyperplane_basis, chebyshev, minimal_form
+from empc.mpqp.polytope import (LPCounter, _close_pairs, _hyperplane_basis, _implied_in_box, chebyshev,
+                                minimal_form)
 
 
 def unit_rows(rng, m, n):
@@ -72,10 +73,12 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n):
         assert np.all(Gp @ centre <= gp + 1e-9)
 
 
+@pytest.mark.parametrize("in_box", [False, True])
 @pytest.mark.parametrize("n", [2, 4, 6])
-def test_minimal_form_matches_highs(n):
+def test_minimal_form_matches_highs(n, in_box):
     """Redundant and weakly redundant rows (one through a vertex of the others): a row is kept
-    exactly when some point of the others' polytope lies more than 1e-9 beyond it."""
+    exactly when some point of the others' polytope lies more than 1e-9 beyond it (the polytopes lie
+    in the box, so the box's shortcut may be taken)."""
     rng = np.random.default_rng(20 + n)
     lp = LPCounter()
     for trial in range(20):
@@ -86,12 +89,30 @@ def test_minimal_form_matches_highs(n):
             normal /= np.linalg.norm(normal)
             G, g = np.vstack([G, normal]), np.append(g, normal @ vertex)
         centre, radius = chebyshev(lp, G, g)
-        kept = set(minimal_form(lp, G, g, centre).tolist())
+        kept = set(minimal_form(lp, G, g, centre, in_box=in_box).tolist())
         for i in range(len(g)):
             relaxed = g + np.eye(1, len(g), i).ravel()      # row i moved out by 1: bounded, same answer
             res = linprog(-G[i], A_ub=G, b_ub=relaxed, bounds=[(None, None)] * n, method="highs")
             facet = -res.fun > g[i] + 1e-9
             assert (i in kept) == facet, (trial, i, -res.fun - g[i])
+
+
+@pytest.mark.parametrize("n", [1, 3, 6])
+def test_rows_implied_in_the_box_are_redundant_by_the_margin(n):
+    """Every row that _implied_in_box reports lies at least its margin inside the polytope of the
+    other rows (an LP over them), and some rows are reported."""
+    rng = np.random.default_rng(40 + n)
+    reported = 0
+    for trial in range(20):
+        G, g, _ = polytope(rng, 6 * n, n)
+        rows = np.arange(len(g))
+        implied = _implied_in_box(G, g, G @ G.T, rows, margin=1e-6)
+        reported += implied.sum()
+        for i in rows[implied]:
+            others = rows != i
+            res = linprog(-G[i], A_ub=G[others], b_ub=g[others], bounds=[(None, None)] * n, method="highs")
+            assert -res.fun <= g[i] - 1e-6 + 1e-9, (trial, i)
+    assert reported > 0
 
 
 def test_close_pairs_match_a_kd_tree():

@@ -182,14 +182,14 @@ def same_hyperplane(G, g, normal, offset, close=1e3 * tol.SAME_HYPERPLANE):
 
 
 def group_parallel(G, g):
-    """Group rows of unit normal that share the normal: [(representative, same-hyperplane rows)].
+    """Group rows of unit normal that share the normal: [(representative, list of same-hyperplane rows)].
 
     The representative is the tightest row (smallest g) of its group; the other rows with that normal
     are implied by it, and those with the same offset are the same hyperplane (their tags merge).
     """
     pairs = _close_pairs(G, tol.SAME_HYPERPLANE)
     if len(pairs) == 0:                                     # no two rows share a normal
-        return list(zip(range(len(G)), np.arange(len(G))[:, None]))
+        return [(i, [i]) for i in range(len(G))]
     close = [[] for _ in range(len(G))]
     for i, j in pairs.tolist():
         close[i].append(j)
@@ -201,7 +201,7 @@ def group_parallel(G, g):
             continue
         members = np.array(sorted([i] + [j for j in close[i] if not assigned[j]]))
         assigned[members] = True
-        groups.append((int(i), members[g[members] - g[i] <= tol.SAME_HYPERPLANE]))
+        groups.append((int(i), members[g[members] - g[i] <= tol.SAME_HYPERPLANE].tolist()))
     return groups
 
 
@@ -265,9 +265,14 @@ def _hyperplane_basis(a, offset):
     u = a / norm
     v = u.copy()
     v[0] += 1.0 if u[0] >= 0 else -1.0
-    N = -np.outer(v, v[1:] / (v @ v / 2.0))
-    N[1:] += np.eye(len(a) - 1)
+    N = -(v[:, None] * (v[1:] / (v @ v / 2.0)))
+    N[1:] += _eye(len(a) - 1)
     return (offset / norm) * u, N
+
+
+@functools.cache
+def _eye(n):
+    return np.eye(n)
 
 
 def minimal_form(lp: LPCounter, G, g, center, in_box=False):

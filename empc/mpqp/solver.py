@@ -139,7 +139,8 @@ class _Enumerator:
             self.rejected.add(key)
             return None
         facets = minimal_form(self.lp, G, g, center, in_box=True)
-        tags = [tuple(zip(kinds[groups[f][1]].tolist(), index[groups[f][1]].tolist())) for f in facets]
+        kinds, index = kinds.tolist(), index.tolist()
+        tags = [tuple((kinds[r], index[r]) for r in groups[f][1]) for f in facets]
         return _Candidate(key, G[facets], g[facets], tags, lam, QR, Kz, kz, center, radius)
 
     def _rows(self, key):
@@ -284,7 +285,7 @@ class _Enumerator:
     @staticmethod
     def _adjacent(nb, cand, f):
         """Whether region nb (or None) has facet f of cand, reversed, among its facets."""
-        return nb is not None and bool(np.any(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f])))
+        return nb is not None and bool(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f]).any())
 
     def _bounds(self, cand: _Candidate, f):
         self.boundary.append(np.append(cand.G[f], cand.g[f]))
@@ -307,10 +308,11 @@ class _Enumerator:
             return "boundary" if not np.any(Mj) else [(j,)]
         Q, R = cand.QR
         beta = Q.T @ Mj
-        if np.linalg.norm(Mj - Q @ beta) > tol.RANK:       # M_j outside the span of M_𝒜'
+        residual = Mj - Q @ beta
+        if np.sqrt(residual.dot(residual)) > tol.RANK:   # M_j outside the span of M_𝒜'
             return [tuple(sorted(act + [j]))]
         alpha = lapack.dtrtrs(R, beta)[0]
-        if np.all(alpha <= tol.RANK):
+        if (alpha <= tol.RANK).all():
             return "boundary"
         positive = np.flatnonzero(alpha > tol.RANK)
         exchange = [tuple(sorted([a for a in act if a != act[k]] + [j])) for k in positive]
