@@ -152,11 +152,11 @@ def normalise(G, g):
     """
     norms = row_norms(G)
     constant = norms <= tol.ZERO_ROW
-    if not constant.any():
+    if not np.count_nonzero(constant):
         return G / norms[:, None], g / norms, np.arange(len(g))
     if np.any(g[constant] < -tol.REDUNDANCY):
         return None
-    kept = np.flatnonzero(~constant)
+    kept = (~constant).nonzero()[0]
     return G[kept] / norms[kept, None], g[kept] / norms[kept], kept
 
 
@@ -176,7 +176,7 @@ def to_scaled(E, e, c, s):
 def same_hyperplane(G, g, normal, offset, close=1e3 * tol.SAME_HYPERPLANE):
     """Which unit-norm rows of {G x <= g} are the hyperplane normal'x = offset (same orientation)."""
     same = np.abs(g - offset) <= close
-    if same.any():              # the offsets first: they rule out all rows but a few
+    if np.count_nonzero(same):          # the offsets first: they rule out all rows but a few
         same[same] = _max(np.abs(G[same] - normal), axis=1) <= close
     return same
 
@@ -213,7 +213,7 @@ def _close_pairs(G, close):
         return cKDTree(G).query_pairs(close, p=np.inf, output_type="ndarray")
     i, j = np.nonzero(G @ G.T > 1.0 - 1e-12 - G.shape[1] * close)
     upper = i < j
-    if not upper.any():
+    if not np.count_nonzero(upper):
         return np.zeros((0, 2), dtype=int)
     i, j = i[upper], j[upper]
     near = _max(np.abs(G[i] - G[j]), axis=1) <= close
@@ -236,7 +236,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
         G = G @ N
     weights = row_norms(G)
     parallel = weights <= tol.ZERO_ROW          # rows parallel to the hyperplane: constant on it
-    if parallel.any():
+    if np.count_nonzero(parallel):
         if np.any(g[parallel] < -tol.LP):
             return None, -np.inf
         G, g, weights = G[~parallel], g[~parallel], weights[~parallel]
@@ -291,10 +291,10 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     gram = G @ G.T
     # hit[j, i]: where the ray along G_i meets row j
     hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
-    first = np.argmin(hit, axis=0)
+    first = hit.argmin(axis=0)
     if m > 1:
-        two = np.partition(hit, 1, axis=0)
-        alone = (two[1] - two[0] > 1e-9 * (1.0 + np.abs(two[0]))) & np.isfinite(two[0])
+        hit.partition(1, axis=0)              # in place: rows 0 and 1 now each ray's two nearest hits
+        alone = (hit[1] - hit[0] > 1e-9 * (1.0 + np.abs(hit[0]))) & np.isfinite(hit[0])
     else:
         alone = np.isfinite(hit[0])
     facet = np.zeros(m, dtype=bool)
@@ -303,7 +303,7 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     G = np.ascontiguousarray(G, dtype=float)
     bound = np.array(g, dtype=float)          # rows found redundant are switched off (infinite bound)
     cost, relaxed, beyond, inside = -G, g + 1.0, g + tol.REDUNDANCY, g + tol.LP
-    undecided = np.flatnonzero(~facet)
+    undecided = (~facet).nonzero()[0]
     implied = _implied_in_box(G, g, gram, undecided) if in_box else np.zeros(len(undecided), dtype=bool)
     for i, box_implied in zip(undecided.tolist(), implied.tolist()):
         if box_implied:                       # switched off in turn, as its LP would have found it
@@ -327,7 +327,7 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
                 bound[i] = g[i]
                 continue
         bound[i] = _INF                       # G_i x <= g_i proved from the other rows
-    return np.flatnonzero(keep)
+    return keep.nonzero()[0]
 
 
 def _implied_in_box(G, g, gram, rows, margin=1e3 * tol.REDUNDANCY):

@@ -24,6 +24,7 @@ support with nonnegative multipliers), and the piece minus the region found is c
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from collections import deque
@@ -150,7 +151,7 @@ class _Enumerator:
         M, d, D, n = self.M, self.d, self.D, self.n
         usable = self.usable.copy()
         usable[list(key)] = False
-        inactive = np.flatnonzero(usable)
+        inactive = usable.nonzero()[0]
         if len(key) > M.shape[1]:
             return None
         if key:
@@ -162,7 +163,7 @@ class _Enumerator:
             lam = -lapack.dtrtrs(R, Y)[0]                       # lambda = lam[:, 0] + lam[:, 1:] t
             V = Q @ Y                                           # v = V[:, 0] + V[:, 1:] t
             lam_norm = np.abs(lam).max(axis=1)
-            weak = np.flatnonzero(lam_norm <= tol.ZERO_ROW)
+            weak = (lam_norm <= tol.ZERO_ROW).nonzero()[0]
             if len(weak):
                 return (None,) * 8 + (key[weak[0]],)
         else:
@@ -285,7 +286,7 @@ class _Enumerator:
     @staticmethod
     def _adjacent(nb, cand, f):
         """Whether region nb (or None) has facet f of cand, reversed, among its facets."""
-        return nb is not None and bool(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f]).any())
+        return nb is not None and np.count_nonzero(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f])) > 0
 
     def _bounds(self, cand: _Candidate, f):
         self.boundary.append(np.append(cand.G[f], cand.g[f]))
@@ -314,7 +315,7 @@ class _Enumerator:
         alpha = lapack.dtrtrs(R, beta)[0]
         if (alpha <= tol.RANK).all():
             return "boundary"
-        positive = np.flatnonzero(alpha > tol.RANK)
+        positive = (alpha > tol.RANK).nonzero()[0]
         exchange = [tuple(sorted([a for a in act if a != act[k]] + [j])) for k in positive]
         if len(positive) == 1:
             return exchange
@@ -440,7 +441,12 @@ def _qr(A):
     these sizes)."""
     factors, tau = lapack.dgeqrf(A)[:2]
     k = A.shape[1]
-    return lapack.dorgqr(factors, tau)[0][:, :k], np.triu(factors[:k])
+    return lapack.dorgqr(factors, tau)[0][:, :k], np.where(_below_diagonal(k), 0.0, factors[:k])
+
+
+@functools.cache
+def _below_diagonal(k):
+    return np.tri(k, k, -1, dtype=bool)
 
 
 def _to_theta(G, g, c, s):
