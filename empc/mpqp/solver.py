@@ -289,7 +289,7 @@ class _Enumerator:
         return nb is not None and np.count_nonzero(same_hyperplane(nb.G, nb.g, -cand.G[f], -cand.g[f])) > 0
 
     def _bounds(self, cand: _Candidate, f):
-        self.boundary.append(np.append(cand.G[f], cand.g[f]))
+        self.boundary.append(np.concatenate([cand.G[f], cand.g[f:f + 1]]))
         return ()
 
     def _entering(self, cand: _Candidate, f, j):
