@@ -56,8 +56,10 @@ goes on exactly below it; so does a node whose best coarse split leaves a child 
 ``_COARSE_PROGRESS`` of its regions (many cart-pole regions meet along one face, and on their unclipped
 sets each coarse split peeled off one region: depth 69 at 331 regions, 41 with the rule). A larger partition draws no sample points either: its splits follow Tøndel's
 criteria throughout, since the volume weights buy a smaller expected depth with a larger worst case,
-which on large partitions grew without bound (POP mpQP1 at 391 / 523 / 1047 regions: depth 62 / 100 /
-401 with the weights, 14 / 17 / 30 without, built in half the time). Smaller partitions (the shipped
+which on large partitions grew without bound, and the worst case bounds a controller's time (POP
+mpQP1 at 391 / 523 / 1047 regions: depth 62 / 100 / 401 with the weights, 14 / 17 / 22 without, built
+in half the time, the mean path 36 -> 12.6 tests at 523 regions; cart-pole Nu = 7: depth 68 -> 41,
+but the mean C evaluation 44 -> 91 ns). Smaller partitions (the shipped
 controllers) are built exactly throughout, with the weights, where that gives the smallest depth in
 seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals
 (a deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs

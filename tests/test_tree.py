@@ -231,6 +231,29 @@ def test_coarse_splits_locate_the_law(coarse_case):
     assert deep >= 2000
 
 
+def test_coarse_split_without_progress_is_made_exact(coarse_case, monkeypatch):
+    # with the progress threshold at half the regions, some coarse splits are dropped: those nodes
+    # clip their parts and sweep exactly, and the leaves still hold the located region's law
+    case = coarse_case[0]
+    sweeps = []
+    best = empc.tree._Builder._best
+    monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)
+    monkeypatch.setattr(empc.tree, "_COARSE_PROGRESS", 0.5)
+    monkeypatch.setattr(empc.tree._Builder, "_best", lambda self, S, V, X, *count:
+                        sweeps.append((len(S), *count)) or best(self, S, V, X, *count))
+    tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max)
+    dropped = [(before, size) for before, (size, *count) in zip(sweeps, sweeps[1:])
+               if not count and size > empc.tree._EXACT_REGIONS]
+    assert dropped and all(before == (size, empc.tree._COARSE_DIRECTIONS) for before, size in dropped)
+    checked = 0
+    for theta in box_samples(case.problem, 2000, seed=11):
+        i = case.partition.locate(theta)
+        if i is not None and case.partition.violations(theta)[i] < -1e-6:
+            checked += 1
+            assert tree.leaf(theta) == tree.region_law[i]
+    assert checked >= 800
+
+
 def test_coarse_build_bounds_the_worst_case_depth(coarse_case):
     # large partitions split by Tøndel's worst-case criteria (no volume weights): the depth stays
     # within twice log2 of the laws (37 with the volume weights on this partition)
