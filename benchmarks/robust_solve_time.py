@@ -30,8 +30,8 @@ def main():
     warnings.simplefilter("ignore")         # clarabel's "solution may be inaccurate": the certificates judge
     paper = dataclasses.replace(load_robust_spec(EXAMPLE), steps=args.steps)
     cases = [(1.0, 0.5)] + [(c, Lp) for c in (0.0, 0.05, 0.1) for Lp in (0.0, 0.05, 0.1)]
-    print(f"| c | design Lp | L(visited) | lower bound | controller | status | gamma0 | J0 | max abs u "
-          f"| median ms | max ms | robust margin |")
+    print("| c | design Lp | L(visited) | lower bound | controller | status | gamma0 | J0 | max abs u "
+          "| median ms | max ms | robust margin |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for c, Lp in cases:
         spec = dataclasses.replace(paper, nonlinearity=Nonlinearity("paper", c),
