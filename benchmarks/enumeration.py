@@ -12,8 +12,9 @@ Nu = 2..8; ``random``, random-plant MPC problems of growing size (the helpers of
 
 Every (tool, problem) runs in a forked process of its own, started in a new session so that a timeout
 kills it with all its children (PPOPT's parallel pools). Only the enumeration is timed (wall clock, or
-with ``--clock cpu`` the child's CPU time, which a loaded machine does not inflate), not the imports or the conversion to the tool's form; PPOPT's ``MPQP_Program`` constructor is timed with it,
-since it removes redundant constraints with LPs before the algorithm starts. An enumeration still running
+with ``--clock cpu`` the child's CPU time, which a loaded machine inflates less), not the imports or
+the conversion to the tool's form; PPOPT's ``MPQP_Program`` constructor is timed with it, since it
+removes redundant constraints with LPs before the algorithm starts. An enumeration still running
 after ``--timeout`` seconds is stopped (status ``timeout``); a process that does not answer at all is
 killed (``killed``), one that raises reports ``error``: all three count as unsolved.
 
@@ -448,8 +449,9 @@ def main():
         results[set_name] = {"rows": rows, "summary": {t: {**s, "within": {str(b): v for b, v in s["within"].items()}}
                                                        for t, s in summary.items()}}
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine(), "tools": tools, "timeout": args.timeout, "clock": args.clock,
-                                         "samples": args.samples, "sets": results}, indent=1))
+        args.json.write_text(json.dumps({"machine": machine(), "tools": tools, "timeout": args.timeout,
+                                         "clock": args.clock, "samples": args.samples, "sets": results},
+                                        indent=1))
 
 
 if __name__ == "__main__":

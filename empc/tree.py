@@ -54,18 +54,18 @@ vertices. Step 4's balls and LPs still drop the regions that miss the cell. The 
 ``_EXACT_REGIONS`` regions clips its parts by all the hyperplanes since (step 2) and the construction
 goes on exactly below it; so does a node whose best coarse split leaves a child more than
 ``_COARSE_PROGRESS`` of its regions (many cart-pole regions meet along one face, and on their unclipped
-sets each coarse split peeled off one region: depth 69 at 331 regions, 41 with the rule). A larger partition draws no sample points either: its splits follow Tøndel's
-criteria throughout, since the volume weights buy a smaller expected depth with a larger worst case,
-which on large partitions grew without bound, and the worst case bounds a controller's time (POP
-mpQP1 at 391 / 523 / 1047 regions: depth 62 / 100 / 401 with the weights, 14 / 17 / 22 without, built
-in half the time, the mean path 36 -> 12.6 tests at 523 regions; cart-pole Nu = 7: depth 68 -> 41,
-but the mean C evaluation 44 -> 91 ns). Smaller partitions (the shipped
-controllers) are built exactly throughout, with the weights, where that gives the smallest depth in
-seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals
-(a deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs
-are solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The
-table-size budget is checked before building (against the smallest tree possible, n_laws - 1 nodes)
-and at every node.
+sets each coarse split peeled off one region). A larger partition draws no sample points either: its
+splits follow Tøndel's criteria throughout, since the volume weights buy a smaller expected depth with
+a larger worst case, which on large partitions grew without bound, and the worst case bounds a
+controller's time. Both rules together, against the weighted hybrid: POP mpQP1 at 391 / 523 / 1047
+regions, depth 62 / 100 / 401 -> 14 / 17 / 22, built in about half the time, the mean path 36 -> 12.6
+tests at 523 regions; cart-pole Nu = 7, depth 68 -> 41, but the mean C evaluation 44 -> 91 ns.
+Smaller partitions (the shipped controllers) are built exactly throughout, with the weights, where that
+gives the smallest depth in seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals (a
+deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs are
+solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The table-size
+budget is checked before building (against the smallest tree possible, n_laws - 1 nodes) and at every
+node.
 """
 
 from __future__ import annotations
@@ -445,7 +445,8 @@ class _Builder:
     def __init__(self, regions, labels, budget, c, s):
         self.labels = labels
         self.budget = budget
-        self.exact_regions = _EXACT_REGIONS if len(regions) > _EXACT_PARTITION else len(regions)
+        large = len(regions) > _EXACT_PARTITION                      # (module docstring, Scale)
+        self.exact_regions = _EXACT_REGIONS if large else len(regions)
         self.rng = np.random.default_rng(0)
         self.lp = LPCounter()
         self.n = len(c)
@@ -466,7 +467,7 @@ class _Builder:
         ends = np.cumsum([len(h) for h in self.h])
         self.facets = list(zip(np.split(row_plane, ends[:-1]), np.split(row_sign, ends[:-1])))
         self.vertices = corners
-        samples = _SAMPLES if len(regions) <= _EXACT_PARTITION else 0     # (module docstring, Scale)
+        samples = 0 if large else _SAMPLES
         self.points = self.rng.uniform(-1.0, 1.0, (samples, self.n))
         self.point_law = self._point_laws() if samples else np.zeros(0, dtype=np.int64)
 

@@ -195,6 +195,27 @@ def test_cartpole_tree_size(cartpole):
     assert cartpole.tree.n_nodes <= 5 * len(cartpole.partition)
 
 
+def record_sweeps(patch):
+    """The (regions, sampled normals if coarse) of every sweep the tree builds make, as a list."""
+    sweeps = []
+    best = empc.tree._Builder._best
+    patch.setattr(empc.tree._Builder, "_best", lambda self, S, V, X, *count:
+                  sweeps.append((len(S), *count)) or best(self, S, V, X, *count))
+    return sweeps
+
+
+def leaves_hold_located_law(case, tree, n, seed):
+    """At n box samples away from facets (by 1e-6), the tree's leaf is the located region's law;
+    returns how many samples were checked."""
+    checked = 0
+    for theta in box_samples(case.problem, n, seed=seed):
+        i = case.partition.locate(theta)
+        if i is not None and case.partition.violations(theta)[i] < -1e-6:
+            checked += 1
+            assert tree.leaf(theta) == tree.region_law[i]
+    return checked
+
+
 @pytest.fixture(scope="module")
 def coarse_case():
     """A random mpQP of 201 regions (3 parameters) built as a large partition (more regions than
@@ -202,13 +223,10 @@ def coarse_case():
     sweeps of the first build are recorded; a second build checks determinism."""
     problem = random_mpqp(7, 6, 3, 20)
     partition = empc.solve_mpqp(problem)
-    sweeps = []
-    best = empc.tree._Builder._best
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(empc.tree, "_EXACT_PARTITION", 64)
         with pytest.MonkeyPatch.context() as record:
-            record.setattr(empc.tree._Builder, "_best", lambda self, S, V, X, *count:
-                           sweeps.append((len(S), *count)) or best(self, S, V, X, *count))
+            sweeps = record_sweeps(record)
             case = make_case(problem, np.eye(1, 6), np.zeros((1, 3)), [-0.5], [0.5], partition)
         again = build_tree(partition, case.Uz, case.Ut, case.u_min, case.u_max)
     return case, again, sweeps
@@ -221,37 +239,21 @@ def test_coarse_splits_locate_the_law(coarse_case):
     coarse = [s[0] for s in sweeps if s[1:] == (empc.tree._COARSE_DIRECTIONS,)]
     exact = [s[0] for s in sweeps if s[1:] == ()]
     assert coarse and exact and min(coarse) > empc.tree._EXACT_REGIONS >= max(exact)
-    tree, partition = case.tree, case.partition
-    deep = 0
-    for theta in box_samples(case.problem, 5000, seed=9):
-        i = partition.locate(theta)
-        if i is not None and partition.violations(theta)[i] < -1e-6:
-            deep += 1
-            assert tree.leaf(theta) == tree.region_law[i]
-    assert deep >= 2000
+    assert leaves_hold_located_law(case, case.tree, 5000, seed=9) >= 2000
 
 
 def test_coarse_split_without_progress_is_made_exact(coarse_case, monkeypatch):
     # with the progress threshold at half the regions, some coarse splits are dropped: those nodes
     # clip their parts and sweep exactly, and the leaves still hold the located region's law
     case = coarse_case[0]
-    sweeps = []
-    best = empc.tree._Builder._best
     monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)
     monkeypatch.setattr(empc.tree, "_COARSE_PROGRESS", 0.5)
-    monkeypatch.setattr(empc.tree._Builder, "_best", lambda self, S, V, X, *count:
-                        sweeps.append((len(S), *count)) or best(self, S, V, X, *count))
+    sweeps = record_sweeps(monkeypatch)
     tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max)
     dropped = [(before, size) for before, (size, *count) in zip(sweeps, sweeps[1:])
                if not count and size > empc.tree._EXACT_REGIONS]
     assert dropped and all(before == (size, empc.tree._COARSE_DIRECTIONS) for before, size in dropped)
-    checked = 0
-    for theta in box_samples(case.problem, 2000, seed=11):
-        i = case.partition.locate(theta)
-        if i is not None and case.partition.violations(theta)[i] < -1e-6:
-            checked += 1
-            assert tree.leaf(theta) == tree.region_law[i]
-    assert checked >= 800
+    assert leaves_hold_located_law(case, tree, 2000, seed=11) >= 800
 
 
 def test_coarse_build_bounds_the_worst_case_depth(coarse_case):
