@@ -14,7 +14,11 @@ Every (tool, problem) runs in a forked process of its own, started in a new sess
 kills it with all its children (PPOPT's parallel pools). Only the enumeration is timed (wall clock, or
 with ``--clock cpu`` the child's CPU time, which a loaded machine inflates less), not the imports or
 the conversion to the tool's form; PPOPT's ``MPQP_Program`` constructor is timed with it, since it
-removes redundant constraints with LPs before the algorithm starts. An enumeration still running
+removes redundant constraints with LPs before the algorithm starts. Before the clock starts, each
+tool enumerates a 9-region warm-up problem in its child (:func:`warm_up_problem`), so that one-time
+costs of a fresh process are not timed; an enumeration shorter than 1 s is repeated until the runs fill
+1 s (at most 100 runs) and their mean is reported, since this machine's CPU clock advances in ticks
+of ~10 ms for a child process (a 2 ms enumeration read 0 or 10 ms). An enumeration still running
 after ``--timeout`` seconds is stopped (status ``timeout``); a process that does not answer at all is
 killed (``killed``), one that raises reports ``error``: all three count as unsolved.
 
@@ -54,7 +58,6 @@ from pathlib import Path
 from statistics import median
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
@@ -62,6 +65,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from test_formulation import linear_spec, random_plant  # noqa: E402
 
 from empc import MPQP, Partition, Region, build_mpqp, load_spec, solve_mpqp  # noqa: E402
+from empc.blas import one_blas_thread  # noqa: E402
 from empc.verify import sample_partition  # noqa: E402
 
 POP_FILE = ROOT / "benchmarks" / "data" / "pop_mpqp1.json"     # the POP mpQP1 set (data/README.md)
@@ -80,6 +84,8 @@ FASTEST = "ppopt_fastest"           # per problem, the fastest PPOPT algorithm a
 
 BUDGETS = (1.0, 10.0, 100.0)        # s, for "solved within"
 MAX_ERROR = 1e-6                    # max |z - z_QP| / max(1, |z_QP|) of a solved problem
+REPEAT_BUDGET = 1.0                 # s: enumerations shorter than this are repeated to fill it ...
+MAX_RUNS = 100                      # ... up to this many times, and their mean time reported
 START_GRACE = 60.0                  # s a child may take beyond the timeout to report its enumeration
 CHECK_GRACE = 300.0                 # s it may then take for the sampled check
 
@@ -161,7 +167,7 @@ def enumerate_with(tool, problem):
         return solve_mpqp(problem)
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp as ppopt_solve
 
-    with threadpool_limits(1, user_api="blas"):
+    with one_blas_thread():
         solution = ppopt_solve(ppopt_program(problem), getattr(mpqp_algorithm, tool.removeprefix("ppopt_")))
     return solution
 
@@ -182,17 +188,32 @@ CLOCKS = {"wall": (signal.ITIMER_REAL, signal.SIGALRM, time.perf_counter),
           "cpu": (signal.ITIMER_PROF, signal.SIGPROF, time.process_time)}
 
 
+def warm_up_problem():
+    """A 2-parameter mpQP with 9 regions (z = -theta clipped to [-1, 1]^2), enumerated by each tool in
+    its child before the clock starts: the first call in a fresh process pays one-time costs (pages the
+    fork shares are copied as they are touched, solvers and libraries initialise) that are no part of
+    either tool's enumeration, and on the smallest problems they are most of the time."""
+    eye = np.eye(2)
+    return MPQP(H=eye, f=np.zeros(2), F=eye, A=np.vstack([eye, -eye]), b=np.ones(4), B=np.zeros((4, 2)),
+                lb=-2 * np.ones(2), ub=2 * np.ones(2))
+
+
 def _child(tool, problem, timeout, samples, conn, clock):
     os.setsid()                             # its own process group: the parent kills it with its children
     os.dup2(os.open(os.devnull, os.O_WRONLY), 1)   # PPOPT prints progress on stdout, into the tables
     timer, alarm, now = CLOCKS[clock]
     signal.signal(alarm, _alarm)
     try:
+        enumerate_with(tool, warm_up_problem())
         start = now()
         signal.setitimer(timer, timeout)
         result = enumerate_with(tool, problem)
+        runs = 1                            # a short enumeration is repeated: its mean is timed
+        while runs < MAX_RUNS and (now() - start) * (runs + 1) / runs < min(REPEAT_BUDGET, 0.5 * timeout):
+            enumerate_with(tool, problem)
+            runs += 1
         signal.setitimer(timer, 0)
-        elapsed = now() - start
+        elapsed = (now() - start) / runs
         partition = result if tool == "empc" else ppopt_partition(problem, result)
         conn.send({"status": "done", "time": elapsed, "regions": len(partition)})
         check = sample_partition(partition, samples)

@@ -22,10 +22,10 @@ import math
 from pathlib import Path
 
 import jinja2
-from threadpoolctl import threadpool_limits
 import numpy as np
 
 from . import tolerances as tol
+from .blas import one_blas_thread
 from .errors import BudgetError, EmpcError, InfeasibleError
 from .output import MANIFEST, OutputError, check_output_dir, check_replaceable, clean_stale, write_folder
 
@@ -89,7 +89,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         clean_stale(out_dir, spec.name)
     check_replaceable(out_dir / spec.name, spec.name, force)
     # One BLAS thread: the same numbers, to the last bit, whatever the machine's core count.
-    with threadpool_limits(1, user_api="blas"):
+    with one_blas_thread():
         problem = build_mpqp(spec)
         kf = kalman_filter(spec)                # before the enumeration: a bad estimator fails fast
         with _budget(spec, "explicit.max_regions"), _infeasible(spec, problem):

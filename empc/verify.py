@@ -11,9 +11,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from . import tolerances as tol
+from .blas import one_blas_thread
 from .errors import EmpcError
 from .mpqp.qp import solve_qp
 
@@ -294,7 +294,7 @@ def verify_controller(folder, samples=2000, seed=0, tolerance=tol.VERIFY, steps=
     report["worst_error"] = max(python_worst, c_worst)
 
     # 3. The partition's coverage of Theta_f, certified facet by facet.
-    with threadpool_limits(1, user_api="blas"):
+    with one_blas_thread():
         coverage = certify_coverage(solve_mpqp(problem, max_regions=spec.explicit.max_regions))
     report.update(coverage=coverage, manifest_coverage=manifest.get("coverage", "unchecked"))
     report["passed"] = bool(mismatches == 0 and python_worst <= tolerance and c_worst <= c_tolerance

@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import QhullError
-from threadpoolctl import threadpool_limits
 
 from .. import tolerances as tol
+from ..blas import one_blas_thread
 from .polytope import LPCounter, chebyshev, same_hyperplane, to_scaled, vertices
 from .qp import solve_qp
 
@@ -66,7 +66,7 @@ def certify_coverage(partition, progress=None) -> dict:
     "point": theta, ...}`` (a hole: the QP is feasible at ``point`` and no region contains it)."""
     lp = LPCounter()
     facets = 0
-    with threadpool_limits(1, user_api="blas"):
+    with one_blas_thread():
         scaled = _Scaled(partition, lp)
         for i, (G, g) in enumerate(scaled.regions):
             for f in range(len(g)):

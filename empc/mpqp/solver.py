@@ -25,15 +25,16 @@ support with nonnegative multipliers), and the piece minus the region found is c
 from __future__ import annotations
 
 import functools
+import itertools
 import sys
 import time
 from collections import deque
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, lapack, solve_triangular
-from threadpoolctl import threadpool_limits
 
 from .. import tolerances as tol
+from ..blas import one_blas_thread
 from ..errors import BudgetError, InfeasibleError
 from .partition import Partition, Region
 from .polytope import LPCounter, chebyshev, group_parallel, minimal_form, normalise, same_hyperplane
@@ -239,8 +240,8 @@ class _Enumerator:
         if x is None or x[-1] < -tol.REDUNDANCY:
             raise InfeasibleError("the QP is infeasible everywhere in the parameter box")
         t_star, margin = x[nz:nz + n], max(x[-1], 0.0)
-        points = [t_star] + [np.clip(t_star + 0.5 * margin * self.rng.uniform(-1, 1, n), -1, 1)
-                             for _ in range(20)] + [self.rng.uniform(-1, 1, n) for _ in range(200)]
+        points = itertools.chain([t_star], (np.clip(t_star + 0.5 * margin * self.rng.uniform(-1, 1, n), -1, 1)
+                                            for _ in range(20)), (self.rng.uniform(-1, 1, n) for _ in range(200)))
         for t0 in points:
             cand = self.region_at(t0)
             if cand is not None:
@@ -477,8 +478,7 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
     """
     if progress is True:
         progress = _print_progress
-    # The linear algebra is on tiny matrices: BLAS threads only contend (4-5x slower on 2 busy cores).
-    with threadpool_limits(1, user_api="blas"):
+    with one_blas_thread():
         enumerator = _Enumerator(problem, max_regions, progress)
         elapsed = enumerator.run()
         return enumerator.partition(elapsed)
