@@ -9,7 +9,7 @@ from scipy.optimize import linprog
 
 from empc import MPQP, MPQPError, solve_mpqp, solve_qp
 from empc.errors import BudgetError, InfeasibleError
-from empc.mpqp import solver
+from empc.mpqp import polytope, solver
 from empc.verify import sample_partition
 
 
@@ -201,3 +201,21 @@ def test_degenerate_clip_law_is_exact():
     with pytest.raises(ValueError, match="outside"):
         partition.evaluate([5.0, 0.0])
     assert partition.locate([np.nan, 0.0]) is None
+
+
+@pytest.mark.parametrize("problem", [random_mpqp(4, 14, 3, seed=8), random_mpqp(3, 12, 5, seed=9),
+                                     box_qp_in_2d(extra_A=[[1.0, 1.0]], extra_b=[2.0], extra_B=[[0.0, 0.0]])],
+                         ids=["n=3", "n=5", "degenerate"])
+def test_qhull_and_lp_minimal_forms_give_the_same_partition(problem, monkeypatch):
+    """Regions' facets from Qhull (the default up to QHULL_MAX_DIM parameters) and from one LP per
+    undecided row: the same regions, with their facets, laws and neighbours, for a fraction of the LPs."""
+    with_qhull = solve_mpqp(problem)
+    monkeypatch.setattr(polytope, "QHULL_MAX_DIM", 0)
+    with_lps = solve_mpqp(problem)
+    assert len(with_qhull) == len(with_lps) > 1
+    for a, b in zip(sorted(with_qhull, key=lambda r: r.active), sorted(with_lps, key=lambda r: r.active)):
+        assert a.active == b.active and len(a.e) == len(b.e)
+        np.testing.assert_allclose(np.hstack([a.E, a.e[:, None]]), np.hstack([b.E, b.e[:, None]]), atol=1e-9)
+        np.testing.assert_allclose(a.K, b.K, atol=1e-9)
+    assert with_qhull.stats["lps"] < with_lps.stats["lps"]
+    assert_matches_online(with_qhull)

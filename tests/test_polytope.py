@@ -6,6 +6,7 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import cKDTree
 
+from empc.mpqp import polytope as polytope_module
 from empc.mpqp.polytope import (LPCounter, _close_pairs, _hyperplane_basis, _implied_in_box, chebyshev,
                                 minimal_form)
 
@@ -73,12 +74,15 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n):
         assert np.all(Gp @ centre <= gp + 1e-9)
 
 
+@pytest.mark.parametrize("qhull", [True, False])
 @pytest.mark.parametrize("in_box", [False, True])
-@pytest.mark.parametrize("n", [2, 4, 6])
-def test_minimal_form_matches_highs(n, in_box):
+@pytest.mark.parametrize("n", [2, 4, 6, 8])
+def test_minimal_form_matches_highs(n, in_box, qhull, monkeypatch):
     """Redundant and weakly redundant rows (one through a vertex of the others): a row is kept
     exactly when some point of the others' polytope lies more than 1e-9 beyond it (the polytopes lie
-    in the box, so the box's shortcut may be taken)."""
+    in the box, so the box's shortcut may be taken). Both ways: Qhull's facets (n <= 6) and the LPs."""
+    if not qhull:
+        monkeypatch.setattr(polytope_module, "QHULL_MAX_DIM", 0)
     rng = np.random.default_rng(20 + n)
     lp = LPCounter()
     for trial in range(20):

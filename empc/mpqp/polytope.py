@@ -21,7 +21,8 @@ from .. import tolerances as tol
 _EQUALITY = 5          # DAQP's sense flag of an equality row
 _DAQP_FEASIBILITY = 1e-8   # largest row violation accepted from DAQP
 _INF = 1e30                # an infinite bound, for DAQP and HiGHS (which takes >= 1e20 as infinite)
-_max, _sum = np.maximum.reduce, np.add.reduce     # ndarray.max and .sum without their Python wrappers
+_max, _min, _sum = np.maximum.reduce, np.minimum.reduce, np.add.reduce   # ndarray.max, .min and .sum
+# without their Python wrappers
 
 
 class LPCounter:
@@ -275,18 +276,26 @@ def _eye(n):
     return np.eye(n)
 
 
+#: Up to this dimension a region's facets come from Qhull, one C call, when its centre lies at least
+#: QHULL_MIN_SLACK inside: 2-5x faster than the LPs there (POP mpQP1 regions: ~10-20 facets, tens of
+#: vertices). Beyond it the vertices multiply (hundreds to thousands at n = 7, 8) and Qhull is slower.
+QHULL_MAX_DIM = 6
+QHULL_MIN_SLACK = 1e-6
+
+
 def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     """Indices of the non-redundant rows of {G x <= g} (unit-norm rows, no duplicates, bounded).
 
     Rays from the interior point ``center`` along each row's normal find most facets without an LP:
-    the first hyperplane a ray meets, if it meets it alone, is a facet. Each remaining row costs one
-    LP (DAQP): max G_i x over the other rows; a feasible point beyond g_i proves a facet, and
-    redundancy is concluded only from a proof, the multipliers' Farkas certificate (:func:`_proves_bound`)
-    or HiGHS's optimum, since DAQP's approximate optimum may fall short of the maximum. With
-    ``in_box`` (the set lies in [-1, 1]^n) rows that the box and one other row imply by a margin
-    (:func:`_implied_in_box`) are dropped without their LP.
+    the first hyperplane a ray meets, if it meets it alone, is a facet. In low dimension Qhull then
+    gives all facets (:func:`_qhull_facets`), kept if it confirms the rays'. Otherwise each remaining
+    row costs one LP (DAQP): max G_i x over the other rows; a feasible point beyond g_i proves a facet,
+    and redundancy is concluded only from a proof, the multipliers' Farkas certificate
+    (:func:`_proves_bound`) or HiGHS's optimum, since DAQP's approximate optimum may fall short of the
+    maximum. With ``in_box`` (the set lies in [-1, 1]^n) rows that the box and one other row imply by
+    a margin (:func:`_implied_in_box`) are dropped without their LP.
     """
-    m = len(G)
+    m, n = G.shape
     slack = g - G @ center
     gram = G @ G.T
     # hit[j, i]: where the ray along G_i meets row j
@@ -299,6 +308,10 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
         alone = np.isfinite(hit[0])
     facet = np.zeros(m, dtype=bool)
     facet[first[alone]] = True
+    if 2 <= n <= QHULL_MAX_DIM and _min(slack) >= QHULL_MIN_SLACK:
+        found = _qhull_facets(G, g, center)
+        if found is not None and found[facet].all():
+            return found.nonzero()[0]
     keep = np.ones(m, dtype=bool)
     G = np.ascontiguousarray(G, dtype=float)
     bound = np.array(g, dtype=float)          # rows found redundant are switched off (infinite bound)
@@ -328,6 +341,21 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
                 continue
         bound[i] = _INF                       # G_i x <= g_i proved from the other rows
     return keep.nonzero()[0]
+
+
+def _qhull_facets(G, g, center):
+    """Which rows of {G x <= g} are facets according to Qhull (the half-spaces on the facets of the
+    dual hull; a row through a vertex of the others only is coplanar there, so redundant), or None
+    when Qhull fails. Qhull keeps some rows that cut less than REDUNDANCY off (seen at 4e-10 to 1e-9
+    on POP mpQP1): facets of negligible width, which the exploration crosses like any other."""
+    try:
+        hull = HalfspaceIntersection(np.hstack([G, -g[:, None]]), center)
+    except QhullError:
+        return None
+    found = np.zeros(len(g), dtype=bool)
+    for rows in hull.dual_facets:
+        found[rows] = True
+    return found
 
 
 def _implied_in_box(G, g, gram, rows, margin=1e3 * tol.REDUNDANCY):
