@@ -300,9 +300,12 @@ class _Enumerator:
         𝒜 + j if independent: on F its law equals 𝒜's, so it covers all of F. Otherwise
         M_j = alpha' M_𝒜 and the multipliers across are lambda - mu alpha with mu >= 0: the row k
         leaving is the argmin of lambda_k / alpha_k over alpha_k > 0 (dual ratio test), which varies
-        over F, so F splits into the pieces where each k wins, and 𝒜 + j - k covers its piece. A k
-        whose region has F's hyperplane as a facet is kept as it is; any other k only if an LP finds
-        its piece of positive width. If alpha <= 0 the QP is infeasible beyond F (Farkas): "boundary".
+        over F, so F splits into the pieces where each k wins, and 𝒜 + j - k covers its piece. The k
+        that wins clearly at a point well inside F is kept, and so is a k whose region, computed
+        already, has F's hyperplane as a facet; any other k only if an LP finds its piece of positive
+        width, before its region is computed (most such exchanges are lower-dimensional: pop_mpqp1_001
+        computed 4057 of their regions beside its 3529). If alpha <= 0 the QP is infeasible beyond F
+        (Farkas): "boundary".
         """
         act = list(cand.active)
         Mj = self.M[j]
@@ -322,20 +325,35 @@ class _Enumerator:
             return exchange
         ratios = cand.lam[positive] / alpha[positive, None]            # affine in t, one row per k
         others = np.arange(len(cand.g)) != f
+        winner = self._clear_winner(cand, f, ratios)
         keys = []
         for n, key in enumerate(exchange):
-            if self._adjacent(self._known_or_new(key), cand, f):
-                keys.append(key)
-                continue
-            wins = ratios[np.arange(len(ratios)) != n]
-            wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])   # k's ratio smallest
-            if wins_k is None:
-                continue
-            G, g = np.vstack([cand.G[others], wins_k[0]]), np.concatenate([cand.g[others], wins_k[1]])
-            _, radius = chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])
-            if radius >= tol.MIN_RADIUS:
-                keys.append(key)
+            computed = key in self.found or key in self.candidates
+            if n != winner and not (computed and self._adjacent(self._known_or_new(key), cand, f)):
+                wins = ratios[np.arange(len(ratios)) != n]
+                wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])   # k's ratio smallest
+                if wins_k is None:
+                    continue
+                G, g = np.vstack([cand.G[others], wins_k[0]]), np.concatenate([cand.g[others], wins_k[1]])
+                _, radius = chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])
+                if radius < tol.MIN_RADIUS:
+                    continue
+            keys.append(key)
         return keys or None
+
+    @staticmethod
+    def _clear_winner(cand: _Candidate, f, ratios, margin=1e-6):
+        """The row of ``ratios`` smallest by ``margin`` at the point p where the ray from the region's
+        centre along facet f's normal meets it, if the other facets are ``margin`` away from p there
+        (then its piece of F holds a ball around p); else -1."""
+        p = cand.center + (cand.g[f] - cand.G[f] @ cand.center) * cand.G[f]
+        slack = cand.g - cand.G @ p
+        slack[f] = np.inf
+        if slack.min() < margin:
+            return -1
+        at_p = ratios[:, 0] + ratios[:, 1:] @ p
+        first, second = np.partition(at_p, 1)[:2]
+        return int(np.argmin(at_p)) if second - first > margin else -1
 
     def cover_facet(self, cand: _Candidate, f):
         """Cover facet f piece by piece: for each uncovered piece, the region just beyond its
