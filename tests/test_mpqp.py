@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 from scipy.optimize import linprog
+from threadpoolctl import threadpool_info
 
 from empc import MPQP, MPQPError, solve_mpqp, solve_qp
+from empc.blas import one_blas_thread
 from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import polytope, solver
 from empc.verify import sample_partition
@@ -219,3 +221,12 @@ def test_qhull_and_lp_minimal_forms_give_the_same_partition(problem, monkeypatch
         np.testing.assert_allclose(a.K, b.K, atol=1e-9)
     assert with_qhull.stats["lps"] < with_lps.stats["lps"]
     assert_matches_online(with_qhull)
+
+
+def test_one_blas_thread_limits_and_restores_blas():
+    """The enumerator's BLAS limit (a cached threadpoolctl controller) holds inside and is undone after."""
+    before = {(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"}
+    with one_blas_thread():
+        inside = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    assert inside and set(inside) == {1}
+    assert {(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"} == before
