@@ -21,8 +21,8 @@ from .. import tolerances as tol
 _EQUALITY = 5          # DAQP's sense flag of an equality row
 _DAQP_FEASIBILITY = 1e-8   # largest row violation accepted from DAQP
 _INF = 1e30                # an infinite bound, for DAQP and HiGHS (which takes >= 1e20 as infinite)
-_max, _min, _sum = np.maximum.reduce, np.minimum.reduce, np.add.reduce   # ndarray.max, .min and .sum
-# without their Python wrappers
+# ndarray.max, .min and .sum without their Python wrappers
+_max, _min, _sum = np.maximum.reduce, np.minimum.reduce, np.add.reduce
 
 
 class LPCounter:
@@ -277,8 +277,9 @@ def _eye(n):
 
 
 #: Up to this dimension a region's facets come from Qhull, one C call, when its centre lies at least
-#: QHULL_MIN_SLACK inside: 2-5x faster than the LPs there (POP mpQP1 regions: ~10-20 facets, tens of
-#: vertices). Beyond it the vertices multiply (hundreds to thousands at n = 7, 8) and Qhull is slower.
+#: QHULL_MIN_SLACK inside. On POP mpQP1 regions (~10-20 facets, tens of vertices) that is 2-6x faster
+#: than the LPs at n <= 5, 1.1-2.5x at n = 6; beyond, the vertices multiply (hundreds to thousands at
+#: n = 7, 8) and Qhull is slower.
 QHULL_MAX_DIM = 6
 QHULL_MIN_SLACK = 1e-6
 

@@ -240,8 +240,8 @@ class _Enumerator:
         if x is None or x[-1] < -tol.REDUNDANCY:
             raise InfeasibleError("the QP is infeasible everywhere in the parameter box")
         t_star, margin = x[nz:nz + n], max(x[-1], 0.0)
-        points = itertools.chain([t_star], (np.clip(t_star + 0.5 * margin * self.rng.uniform(-1, 1, n), -1, 1)
-                                            for _ in range(20)), (self.rng.uniform(-1, 1, n) for _ in range(200)))
+        near = (np.clip(t_star + 0.5 * margin * self.rng.uniform(-1, 1, n), -1, 1) for _ in range(20))
+        points = itertools.chain([t_star], near, (self.rng.uniform(-1, 1, n) for _ in range(200)))
         for t0 in points:
             cand = self.region_at(t0)
             if cand is not None:
@@ -330,8 +330,8 @@ class _Enumerator:
         for n, key in enumerate(exchange):
             computed = key in self.found or key in self.candidates
             if n != winner and not (computed and self._adjacent(self._known_or_new(key), cand, f)):
-                wins = ratios[np.arange(len(ratios)) != n]
-                wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])   # k's ratio smallest
+                wins = ratios[np.arange(len(ratios)) != n]                  # k's ratio the smallest:
+                wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])
                 if wins_k is None:
                     continue
                 G, g = np.vstack([cand.G[others], wins_k[0]]), np.concatenate([cand.g[others], wins_k[1]])
