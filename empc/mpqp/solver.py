@@ -357,7 +357,9 @@ class _Enumerator:
 
     def cover_facet(self, cand: _Candidate, f):
         """Cover facet f piece by piece: for each uncovered piece, the region just beyond its
-        Chebyshev centre, then the piece minus that region. Returns the neighbours found."""
+        Chebyshev centre, then the piece minus that region. Returns the neighbours found. A piece
+        without a ball of radius tol.COVERAGE is left, as the coverage certificate leaves it (on
+        pop_mpqp1_001 and _017 such slivers cost a quarter of the time, and most ended unresolved)."""
         normal, offset = cand.G[f], cand.g[f]
         others = np.arange(len(cand.g)) != f
         pieces = [(cand.G[others], cand.g[others])]
@@ -366,7 +368,7 @@ class _Enumerator:
         while pieces:
             Gp, gp = pieces.pop()
             center, radius = chebyshev(self.lp, Gp, gp, normal[None], np.array([offset]))
-            if center is None or radius < tol.MIN_RADIUS:
+            if center is None or radius < tol.COVERAGE:
                 continue
             spot = tuple(np.round(center / tol.MIN_RADIUS).astype(np.int64))
             if spot in seen or len(seen) > _MAX_PIECES:    # no progress on this piece: give it up, say so
