@@ -36,11 +36,17 @@ class LPCounter:
     def __init__(self):
         self.count = 0
         self.exact = 0           # of which solved by HiGHS
-        self._solver = _quiet_highs()
         self._matrix = None      # the constraint matrix HiGHS holds
+
+    @functools.cached_property
+    def _solver(self):
+        """The HiGHS instance, made at the first LP it solves (most small mpQPs need none, and making
+        one costs about as much as enumerating a few regions)."""
+        solver = _quiet_highs()
         for option, value in (("output_flag", False), ("primal_feasibility_tolerance", tol.LP),
                               ("dual_feasibility_tolerance", tol.LP)):
-            self._solver.setOptionValue(option, value)
+            solver.setOptionValue(option, value)
+        return solver
 
     def solve(self, c, A_ub, b_ub, A_eq=None, b_eq=None, upper=None, exact=False, duals=False):
         """Minimise c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, and x[-1] <= upper if given (all other
