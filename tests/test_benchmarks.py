@@ -46,3 +46,17 @@ def test_ppopt_form_agrees_with_the_qp(pop):
         record = enumeration.run_one("ppopt_geometric", problem, timeout=10, samples=50)
         assert record["status"] == "done" and record["solved"], record
         assert record["regions"] == enumeration.run_one("empc", problem, timeout=10, samples=50)["regions"]
+
+
+def test_warm_up_problem_is_solved_by_both_tools():
+    """Every timed enumeration follows one of the warm-up problem in the same child: both tools must
+    solve it (9 regions, z = clip(-theta, -1, 1))."""
+    enumeration.import_ppopt()
+    problem = enumeration.warm_up_problem()
+    partition = enumeration.enumerate_with("empc", problem)
+    assert len(partition) == 9
+    rng = np.random.default_rng(1)
+    for theta in rng.uniform(-2, 2, (200, 2)):
+        np.testing.assert_allclose(partition.evaluate(theta), np.clip(-theta, -1, 1), atol=1e-9)
+    solution = enumeration.enumerate_with("ppopt_combinatorial_graph", problem)
+    assert len(enumeration.ppopt_partition(problem, solution)) == 9
