@@ -46,8 +46,8 @@ def _compile(args) -> int:
     targets = tuple(args.target) if args.target else ("python", "c")
     folder = compile_spec(spec, args.output, targets=targets, real=args.real, progress=True, force=args.force)
     m = read_manifest(folder)
-    print(f"{m['name']}: {m['regions']} regions, {m['laws']} distinct laws, tree depth {m['depth']} "
-          f"({m['nodes']} nodes), {m['table_bytes']} table bytes ({m['real']}), "
+    print(f"{m['name']}: {m['regions']} regions, {m['laws']} distinct laws, {_tree_text(m)}, "
+          f"{m['table_bytes']} table bytes ({m['real']}), "
           f"{m['worst_case_multiply_adds']} multiply-adds worst case; coverage {_coverage_text(m['coverage'])}")
     print(f"wrote {folder} ({', '.join(sorted(m['files']))}, manifest.json)")
     return 0
@@ -96,11 +96,16 @@ def _info(args) -> int:
                                     for u in m["inputs"]))
     print(f"  measured: {', '.join(m['measured'])}; references: {', '.join(m['references']) or '(none)'}; "
           f"sample time {m['sample_time']:g} s")
-    print(f"  {m['regions']} regions, {m['laws']} distinct laws, tree depth {m['depth']} ({m['nodes']} nodes), "
+    print(f"  {m['regions']} regions, {m['laws']} distinct laws, {_tree_text(m)}, "
           f"{m['table_bytes']} table bytes, {m['worst_case_multiply_adds']} multiply-adds worst case")
     print(f"  coverage of Theta_f: {_coverage_text(m.get('coverage', 'unchecked'))}")
     print(f"  spec sha256 {m['spec_sha256']}, content sha256 {m['content_sha256']}")
     return 0
+
+
+def _tree_text(m):
+    lattices = m.get("lattice_leaves", 0)
+    return f"tree depth {m['depth']} ({m['nodes']} nodes{f', {lattices} lattice leaves' if lattices else ''})"
 
 
 def _coverage_text(entry) -> str:

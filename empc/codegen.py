@@ -98,7 +98,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         with _budget(spec, "codegen.max_table_bytes"):
             tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
                               spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
-                              progress=progress)
+                              progress=progress, lattice_laws=spec.codegen.lattice_laws)
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
                        coverage=coverage_entry(coverage))
     return write_folder(files, out_dir, spec.name, force=force)
@@ -366,6 +366,8 @@ def _common_context(spec, tree, kf, spec_hash) -> dict:
         "n_bounds": str(int(tree.feasible_bounds.sum())),
         "n_facets": str(int((~tree.feasible_bounds).sum())),
         "depth": str(tree.depth),
+        "n_lattices": tree.n_lattices,
+        "max_pieces": str(int(np.diff(tree.lattice_first).max(initial=0))),
         "root": str(int(tree.root)),
         "status_ok": str(STATUS_OK),
         "status_outside": str(STATUS_OUTSIDE),
@@ -391,6 +393,11 @@ def _python_tables(tree, kf) -> dict:
         "node_b": [_double(v) for v in tree.node_b],
         "node_left": [str(int(v)) for v in tree.node_left],
         "node_right": [str(int(v)) for v in tree.node_right],
+        "lattice_law": [_tuple(str(int(v)) for v in tree.lattice_law[i:j])
+                        for i, j in zip(tree.lattice_first[:-1], tree.lattice_first[1:])],
+        "term_mask": [_tuple(_tuple(str(int(v)) for v in tree.term_mask[i:j])
+                             for i, j in zip(first[:-1], first[1:]))
+                      for first in _lattice_term_first(tree)],
         "law_F": laws,
         "law_g": rows(tree.law_g),
         "bounds": [_tuple([str(j), _double(c), _double(e)]) for j, c, e in zip(*_bounds(tree))],
@@ -405,6 +412,11 @@ def _python_tables(tree, kf) -> dict:
         "kf_D": rows(kf.D),
         "kf_L": rows(kf.L),
     }
+
+
+def _lattice_term_first(tree):
+    """Per lattice leaf, the offsets of its inputs' term lists in ``term_mask`` (nu + 1 each)."""
+    return [tree.term_first[b * tree.nu:(b + 1) * tree.nu + 1] for b in range(tree.n_lattices)]
 
 
 def _c_tables(tree, kf, real) -> dict:
@@ -428,6 +440,10 @@ def _c_tables(tree, kf, real) -> dict:
         "node_b": rows(np.asarray(tree.node_b, float).reshape(-1, 1)),
         "node_left": ints(tree.node_left),
         "node_right": ints(tree.node_right),
+        "lattice_first": ints(tree.lattice_first),
+        "lattice_law": ints(tree.lattice_law),
+        "term_first": ints(tree.term_first),
+        "term_mask": [", ".join(f"{int(v)}UL" for v in tree.term_mask)],
         "law_F": rows(law_F),
         "law_g": rows(tree.law_g),
         "bound_index": ints(_bounds(tree)[0]),
@@ -478,6 +494,7 @@ def _manifest(spec, tree, real, spec_hash, files, targets, n_regions, coverage) 
         "laws": int(tree.n_laws),
         "depth": int(tree.depth),
         "nodes": int(tree.n_nodes),
+        "lattice_leaves": int(tree.n_lattices),
         "table_bytes": int(tree.table_bytes(real_size=real_size)),
         "worst_case_multiply_adds": int(tree.worst_case_multiply_adds()),
         "status": {"0": "inside Theta_f", "1": "outside Theta_f (fallback law, clipped)",

@@ -19,6 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import SpecError
+from .tree import LATTICE_BITS
 from .model import CARTPOLE_DEFAULTS, CARTPOLE_INPUTS, CARTPOLE_STATES
 
 
@@ -104,6 +105,7 @@ class ExplicitSpec:
 class CodegenSpec:
     real: str                           # "double" | "float"
     max_table_bytes: int
+    lattice_laws: int | None = None     # laws per lattice leaf at most (build_tree); None: by partition size
 
 
 @dataclass(frozen=True)
@@ -237,10 +239,13 @@ def spec_from_dict(data, source=None) -> Spec:
     estimator = _estimator(r, top.table("estimator", ("kind", "process_noise", "disturbance_noise",
                                                       "measurement_noise")), plant, nd)
     explicit = _explicit(r, top.table("explicit", ("max_regions", "box")), plant, mpc, disturbance)
-    codegen_table = top.table("codegen", ("real", "max_table_bytes"))
+    codegen_table = top.table("codegen", ("real", "max_table_bytes", "lattice_laws"))
     codegen = CodegenSpec(real=codegen_table.read("real", "double", r.string, choices=("double", "float")),
                           max_table_bytes=codegen_table.read("max_table_bytes", 4194304, r.integer,
-                                                             at_least=1))
+                                                             at_least=1),
+                          lattice_laws=codegen_table.read("lattice_laws", 1, r.integer, at_least=1,
+                                                          at_most=LATTICE_BITS)
+                          if codegen_table.has("lattice_laws") else None)
     return Spec(name=name, sample_time=sample_time, plant=plant, mpc=mpc, disturbance=disturbance,
                 estimator=estimator, explicit=explicit, codegen=codegen,
                 source=None if source is None else str(source), raw=copy.deepcopy(dict(data)))
@@ -491,11 +496,13 @@ class _Reader:
             self.fail(key, f"{where}must be >= {at_least:g}, got {value!r}")
         return x
 
-    def integer(self, value, key, *, at_least=None) -> int:
+    def integer(self, value, key, *, at_least=None, at_most=None) -> int:
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
             self.fail(key, f"expected an integer, got {_kind(value)}")
         if at_least is not None and value < at_least:
             self.fail(key, f"must be >= {at_least}, got {value}")
+        if at_most is not None and value > at_most:
+            self.fail(key, f"must be <= {at_most}, got {value}")
         return int(value)
 
     def boolean(self, value, key) -> bool:

@@ -42,6 +42,16 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
 5. Fallback. When no hyperplane is admissible (overlapping regions, which a partition should not have),
    the cell is cut along the facets of its smallest region r; once all of them are on the path, the
    cell lies in r and is r's leaf (r wins overlaps).
+6. Lattice leaves (partitions of more than ``_EXACT_PARTITION`` regions). A cell whose regions carry at
+   most ``_LATTICE_LAWS`` laws is not split further: its parts are clipped to the cell, and each input is
+   written in lattice form over those laws, u0_k = max_i min_{j in S_i} l_j,k with S_i the laws at least
+   region i's on its part (checked at the part's vertices). That holds because the law is continuous
+   (a strictly convex mpQP's optimiser is) and the cell's part of Theta_f is convex (Tarela and Martinez
+   1999; used under a truncated tree by Bayat, Johansen and Jalali 2012). The form is checked at every
+   vertex of every part and the cell is split as before where it fails (a part Qhull could not clip;
+   a discontinuous law). A leaf costs its laws' rows instead of a subtree: on POP mpQP1 and cart-pole
+   partitions of 331-1047 regions, 9-15x fewer nodes, 2-7x fewer table bytes and half the build time
+   for 8 laws per leaf, at about the same worst-case multiply-adds.
 
 Scale. The exact parts cost a Qhull call for every part a node's hyperplane cuts, and on large
 partitions most nodes cut many (cart-pole: 3 nodes per region at 99 regions, 18 at 331, 43 at 579; the
@@ -90,6 +100,16 @@ _MAX_DIRECTIONS = 2048
 #: Partitions of at most this many regions are built exactly throughout (the construction's steps 2-4).
 _EXACT_PARTITION = 256
 
+#: In a larger partition, a cell where the law takes at most this many pieces is a lattice leaf.
+_LATTICE_LAWS = 8
+
+#: Pieces of a lattice leaf at most (the bits of a term's mask; the spec's codegen.lattice_laws).
+LATTICE_BITS = 32
+
+#: Law j is at least law i on region i's part (a lattice term's law) when it is at every vertex to
+#: this times the leaf's largest law coefficient on t.
+_LATTICE_SLACK = 1e-9
+
 #: In a larger partition, nodes of more regions than this are split coarsely (module docstring, Scale).
 _EXACT_REGIONS = 16
 
@@ -132,10 +152,19 @@ class Tree:
     """A binary search tree locating the first-input law of an explicit MPC law.
 
     Node i tests ``node_a[i] @ theta <= node_b[i]`` and continues at ``node_left[i]`` if true,
-    ``node_right[i]`` otherwise. A child (and ``root``) ``c >= 0`` is a node index, ``c < 0`` is the
-    leaf of law ``-(c + 1)``: ``u0 = law_F[l] @ theta + law_g[l]``. Child node indices are larger than
-    their parent's (nodes are numbered in pre-order, root 0), so every walk ends. A partition with one
-    law has no nodes and ``root == -1`` (leaf 0): the walk tests nothing.
+    ``node_right[i]`` otherwise. A child (and ``root``) ``c >= 0`` is a node index, ``c < 0`` is leaf
+    ``l = -(c + 1)``: for ``l < n_laws`` the leaf of law l, ``u0 = law_F[l] @ theta + law_g[l]``; beyond,
+    lattice leaf ``b = l - n_laws``. Child node indices are larger than their parent's (nodes are
+    numbered in pre-order, root 0), so every walk ends. A partition with one law has no nodes and
+    ``root == -1`` (leaf 0): the walk tests nothing.
+
+    A lattice leaf (Bayat, Johansen and Jalali 2012, "Flexible piecewise function evaluation methods
+    based on truncated binary search trees and lattice representation in explicit MPC", IEEE TCST
+    20(3)) is a cell where the continuous law takes a few affine pieces, the laws ``lattice_law[j]``,
+    ``j = lattice_first[b] .. lattice_first[b + 1] - 1``. There input k is the lattice (max-min) form of
+    its pieces: ``u0[k] = max over terms t of min over the laws i in t of law i's u0[k]``, the terms of
+    (b, k) being the bit masks ``term_mask[term_first[b nu + k] .. term_first[b nu + k + 1] - 1]`` over
+    the leaf's laws (bit i: its i-th law). Trees of at most ``_EXACT_PARTITION`` regions have none.
 
     Attributes
     ----------
@@ -147,7 +176,9 @@ class Tree:
     feasible_E, feasible_e : (n_f, n_theta), (n_f,) H-representation of Theta_f
     u_min, u_max : (nu,) input bounds, -inf / inf allowed
     region_law : (n_regions,) law label of each partition region
-    root : int, the first node (0) or, without nodes, the leaf -1
+    root : int, the first node (0) or, without nodes, a leaf
+    lattice_first, lattice_law : (n_lattices + 1,), (n_pieces,) each lattice leaf's first piece; its laws
+    term_first, term_mask : (n_lattices nu + 1,), (n_terms,) each (leaf, input)'s first term; the terms
     """
 
     node_a: np.ndarray
@@ -162,6 +193,10 @@ class Tree:
     u_max: np.ndarray
     region_law: np.ndarray
     root: int
+    lattice_first: np.ndarray = (0,)
+    lattice_law: np.ndarray = ()
+    term_first: np.ndarray = (0,)
+    term_mask: np.ndarray = ()
 
     def __post_init__(self):
         for f in fields(self):
@@ -188,15 +223,27 @@ class Tree:
         children = np.concatenate([self.node_left, self.node_right])
         parents = np.concatenate([np.arange(n), np.arange(n)])
         node = children >= 0
+        lowest = -(n_laws + self.n_lattices)
         if (np.any(children[node] <= parents[node]) or np.any(children[node] >= n)
-                or np.any(children < -n_laws)):
+                or np.any(children < lowest)):
             raise ValueError("Tree: a child must be a later node (parent < child < n_nodes) or a leaf "
-                             "-(law + 1) with law < n_laws")
-        if not (self.root == 0 if n else -n_laws <= self.root < 0):
+                             "-(l + 1) with l < n_laws + n_lattices")
+        if not (self.root == 0 if n else lowest <= self.root < 0):
             raise ValueError(f"Tree: root must be node 0, or a leaf when there are no nodes; got {self.root} "
                              f"with {n} nodes")
-        if np.any(self.region_law < 0) or np.any(self.region_law >= n_laws):
-            raise ValueError("Tree: region_law must hold law labels 0 .. n_laws - 1")
+        laws = np.concatenate([self.region_law, self.lattice_law])
+        if np.any(laws < 0) or np.any(laws >= n_laws):
+            raise ValueError("Tree: region_law and lattice_law must hold law labels 0 .. n_laws - 1")
+        for name, first, count in (("lattice_first", self.lattice_first, len(self.lattice_law)),
+                                   ("term_first", self.term_first, len(self.term_mask))):
+            if first[0] != 0 or first[-1] != count or np.any(np.diff(first) < 0):
+                raise ValueError(f"Tree: {name} must rise from 0 to {count}")
+        pieces = np.diff(self.lattice_first)
+        if (len(self.term_first) != self.n_lattices * nu + 1 or np.any(pieces > LATTICE_BITS)
+                or np.any(self.term_mask < 1)
+                or np.any(self.term_mask >> np.repeat(np.repeat(pieces, nu), np.diff(self.term_first)))):
+            raise ValueError(f"Tree: a lattice leaf has at most {LATTICE_BITS} laws and nu term lists of "
+                             "nonzero masks over them")
 
     # -- sizes -------------------------------------------------------------------------------------
 
@@ -216,17 +263,37 @@ class Tree:
     def nu(self) -> int:
         return self.law_F.shape[1]
 
+    @property
+    def n_lattices(self) -> int:
+        return len(self.lattice_first) - 1
+
     @cached_property
-    def depth(self) -> int:
-        """Largest number of hyperplane tests on a root-to-leaf path (0 without nodes)."""
-        level = np.zeros(self.n_nodes, dtype=np.int64)
-        if self.n_nodes:
-            level[0] = 1
+    def _levels(self) -> tuple[int, int]:
+        """(depth, rows): the largest number of hyperplane tests on a root-to-leaf path, and of node tests
+        plus law rows (nu at a law's leaf, nu per piece at a lattice leaf) on one."""
+        pieces = np.concatenate([np.ones(self.n_laws, np.int64), np.diff(self.lattice_first)])
+        if not self.n_nodes:
+            return 0, self.nu * int(pieces[-(self.root + 1)])
+        level = np.ones(self.n_nodes, dtype=np.int64)
+        rows = 0
         for i in range(self.n_nodes):          # pre-order: parents come before their children
             for child in (self.node_left[i], self.node_right[i]):
                 if child >= 0:
                     level[child] = level[i] + 1
-        return int(level.max(initial=0))
+                else:
+                    rows = max(rows, level[i] + self.nu * int(pieces[-(child + 1)]))
+        return int(level.max()), rows
+
+    @property
+    def depth(self) -> int:
+        """Largest number of hyperplane tests on a root-to-leaf path (0 without nodes)."""
+        return self._levels[0]
+
+    @property
+    def worst_rows(self) -> int:
+        """Largest number of rows of n_theta multiply-adds in one walk and law: depth + nu without
+        lattice leaves."""
+        return self._levels[1]
 
     @cached_property
     def feasible_bounds(self) -> np.ndarray:
@@ -241,28 +308,47 @@ class Tree:
         not a table."""
         bounds = int(self.feasible_bounds.sum())
         return _table_bytes(self.n_nodes, self.n_laws, self.nu, self.n_theta, bounds,
-                            len(self.feasible_e) - bounds, real_size)
+                            len(self.feasible_e) - bounds, real_size,
+                            (self.n_lattices, len(self.lattice_law), len(self.term_mask)))
 
     def worst_case_multiply_adds(self) -> int:
-        """Multiply-adds of one evaluation at worst: the tree walk, the Theta_f test, the law."""
+        """Multiply-adds of one evaluation at worst: the tree walk and the law (every piece of a lattice
+        leaf), the Theta_f test."""
         bounds = int(self.feasible_bounds.sum())
-        return (self.depth + len(self.feasible_e) - bounds + self.nu) * self.n_theta + bounds
+        return (self.worst_rows + len(self.feasible_e) - bounds) * self.n_theta + bounds
 
     def stats(self) -> dict:
         return {"depth": self.depth, "nodes": self.n_nodes, "laws": self.n_laws,
-                "regions": len(self.region_law), "table_bytes": self.table_bytes(),
-                "multiply_adds": self.worst_case_multiply_adds()}
+                "regions": len(self.region_law), "lattice_leaves": self.n_lattices,
+                "table_bytes": self.table_bytes(), "multiply_adds": self.worst_case_multiply_adds()}
 
     # -- evaluation --------------------------------------------------------------------------------
 
     def leaf(self, theta) -> int:
-        """The law label reached by walking the tree from ``root`` (NaN entries go right)."""
+        """The leaf reached by walking the tree from ``root`` (NaN entries go right): a law label, or
+        n_laws + b for lattice leaf b."""
         theta = np.asarray(theta, float).reshape(-1)
         node = self.root
         while node >= 0:
             left = self.node_a[node] @ theta <= self.node_b[node]
             node = self.node_left[node] if left else self.node_right[node]
         return int(-(node + 1))
+
+    def u0(self, theta) -> np.ndarray:
+        """The first input of the leaf theta reaches, before clipping to the input bounds."""
+        theta = np.asarray(theta, float).reshape(-1)
+        leaf = self.leaf(theta)
+        if leaf < self.n_laws:
+            return self.law_F[leaf] @ theta + self.law_g[leaf]
+        b = leaf - self.n_laws
+        laws = self.lattice_law[self.lattice_first[b]:self.lattice_first[b + 1]]
+        pieces = self.law_F[laws] @ theta + self.law_g[laws]                # (pieces, nu)
+        bits = 1 << np.arange(len(laws))
+        u = np.empty(self.nu)
+        for k in range(self.nu):
+            terms = self.term_mask[self.term_first[b * self.nu + k]:self.term_first[b * self.nu + k + 1]]
+            u[k] = max(pieces[(mask & bits) != 0, k].min() for mask in terms)
+        return u
 
     def evaluate(self, theta) -> tuple[np.ndarray, int]:
         """(u, status) as in DESIGN.md: status 2 with u = clip(0, u_min, u_max) for a non-finite
@@ -273,13 +359,13 @@ class Tree:
             raise ValueError(f"theta must have {self.n_theta} entries, got {theta.size}")
         if not np.all(np.isfinite(theta)):
             return np.clip(np.zeros(self.nu), self.u_min, self.u_max), 2
-        law = self.leaf(theta)
-        u = np.clip(self.law_F[law] @ theta + self.law_g[law], self.u_min, self.u_max)
+        u = np.clip(self.u0(theta), self.u_min, self.u_max)
         outside = np.any(self.feasible_E @ theta - self.feasible_e > tol.LOCATE)
         return u, int(outside)
 
     def __repr__(self) -> str:
-        return (f"Tree({self.n_nodes} nodes, depth {self.depth}, {self.n_laws} laws, "
+        lattices = f", {self.n_lattices} lattice leaves" if self.n_lattices else ""
+        return (f"Tree({self.n_nodes} nodes, depth {self.depth}{lattices}, {self.n_laws} laws, "
                 f"{len(self.region_law)} regions, {self.table_bytes()} bytes)")
 
 
@@ -287,13 +373,17 @@ def _print_progress(info):
     print(f"  tree: {info['nodes']} nodes, {info['elapsed']:.1f} s", file=sys.stderr, flush=True)
 
 
-def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size):
+def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size, lattices=(0, 0, 0)):
+    """Bytes of the C tables (Tree.table_bytes); ``lattices``: (leaves, pieces, terms), whose tables
+    (int32 offsets and laws, 32-bit masks) are there only with lattice leaves."""
     reals = n_nodes * (n_theta + 1) + n_laws * nu * (n_theta + 1) + n_facets * (n_theta + 1) + 2 * n_bounds + 2 * nu
-    return real_size * reals + _INDEX_BYTES * (2 * n_nodes + n_bounds)
+    leaves, pieces, terms = lattices
+    ints = 2 * n_nodes + n_bounds + ((leaves + 1) + pieces + (leaves * nu + 1) + terms if leaves else 0)
+    return real_size * reals + _INDEX_BYTES * ints
 
 
 def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_bytes=None,
-               real_size: int = 8, progress=None) -> Tree:
+               real_size: int = 8, progress=None, lattice_laws=None) -> Tree:
     """The binary search tree of a partition's first-input law (Tøndel et al. 2003; module docstring).
 
     Parameters
@@ -312,6 +402,10 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         Bytes of one real in the C tables (8 double, 4 float), for the budget.
     progress : callable or True, optional
         Called about once a second with a dict (nodes, elapsed); True prints a line to stderr.
+    lattice_laws : int, optional
+        A cell where the law takes at most this many pieces (and at least 2) becomes a lattice leaf
+        (module docstring, Scale); at most ``LATTICE_BITS``. Default: none in partitions of at most
+        ``_EXACT_PARTITION`` regions (every leaf one law), ``_LATTICE_LAWS`` beyond.
 
     Returns
     -------
@@ -347,25 +441,26 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         progress = _print_progress
     started = last_report = time.perf_counter()
 
-    def budget(n_nodes):
+    def budget(n_nodes, lattices=(0, 0, 0)):
         nonlocal last_report
         if progress is not None and time.perf_counter() - last_report > 1.0:
             last_report = time.perf_counter()
             progress({"nodes": n_nodes, "elapsed": last_report - started})
-        size = _table_bytes(n_nodes, n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size)
+        size = _table_bytes(n_nodes, n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size, lattices)
         if max_table_bytes is not None and size > max_table_bytes:
             raise BudgetError(f"tree would need {size} bytes > max_table_bytes = {max_table_bytes}; "
                               f"shrink the parameter box or raise codegen.max_table_bytes")
 
+    if lattice_laws is None:
+        lattice_laws = _LATTICE_LAWS if len(regions) > _EXACT_PARTITION else 1
+    if not 1 <= lattice_laws <= LATTICE_BITS:
+        raise ValueError(f"build_tree: lattice_laws must be 1 .. {LATTICE_BITS}, got {lattice_laws}")
     budget(n_laws - 1)
-    if n_laws == 1:
-        nodes, root = _Nodes(n), -1
-    else:
-        nodes, root = _Builder(regions, labels, budget, c, s).build()
-    node_a, node_b, node_left, node_right = nodes.arrays(c, s)
-    return Tree(node_a=node_a, node_b=node_b, node_left=node_left, node_right=node_right, law_F=F[first],
-                law_g=g[first], feasible_E=Ef, feasible_e=ef, u_min=u_min, u_max=u_max, region_law=labels,
-                root=root)
+    nodes = _Nodes(n, n_laws, nu)
+    laws_t = np.concatenate([F[first] * s, (F[first] @ c + g[first])[:, :, None]], axis=2)   # on [t, 1]
+    root = -1 if n_laws == 1 else _Builder(regions, labels, budget, c, s, laws_t, lattice_laws).build(nodes)
+    return Tree(**nodes.arrays(c, s), law_F=F[first], law_g=g[first], feasible_E=Ef, feasible_e=ef, u_min=u_min,
+                u_max=u_max, region_law=labels, root=root)
 
 
 # -- laws and hyperplanes ---------------------------------------------------------------------------
@@ -412,14 +507,28 @@ def _merge_hyperplanes(G, h):
 # -- the tree under construction --------------------------------------------------------------------
 
 class _Nodes:
-    """Growing node tables (hyperplanes in the scaled space t), numbered in pre-order."""
+    """Growing node tables (hyperplanes in the scaled space t), numbered in pre-order, and lattice leaves."""
 
-    def __init__(self, n):
-        self.n = n
+    def __init__(self, n, n_laws, nu):
+        self.n, self.n_laws, self.nu = n, n_laws, nu
         self.a, self.b, self.left, self.right = [], [], [], []
+        self.lattice_first, self.lattice_law, self.term_first, self.term_mask = [0], [], [0], []
 
     def __len__(self):
         return len(self.b)
+
+    def sizes(self):
+        """(nodes, (lattice leaves, pieces, terms)) so far, for the budget."""
+        return len(self.b), (len(self.lattice_first) - 1, len(self.lattice_law), len(self.term_mask))
+
+    def add_lattice(self, laws, terms):
+        """A lattice leaf of pieces ``laws`` and, per input, its term masks: the leaf's child code."""
+        self.lattice_law.extend(laws)
+        self.lattice_first.append(len(self.lattice_law))
+        for masks in terms:
+            self.term_mask.extend(masks)
+            self.term_first.append(len(self.term_mask))
+        return -(self.n_laws + len(self.lattice_first) - 1)
 
     def add(self, a, b):
         self.a.append(a)
@@ -429,22 +538,29 @@ class _Nodes:
         return len(self.b) - 1
 
     def arrays(self, c, s):
-        """(node_a, node_b, node_left, node_right) in theta, unit-norm normals: a_t't <= b_t with
+        """The Tree's node and lattice fields; nodes in theta, unit-norm normals: a_t't <= b_t with
         t = (theta - c) / s is (a_t / s)'theta <= b_t + (a_t / s)'c."""
+        lattices = {"lattice_first": self.lattice_first, "lattice_law": self.lattice_law,
+                    "term_first": self.term_first, "term_mask": self.term_mask}
         if not self.b:
-            return np.zeros((0, self.n)), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
+            return {"node_a": np.zeros((0, self.n)), "node_b": np.zeros(0), "node_left": np.zeros(0, np.int64),
+                    "node_right": np.zeros(0, np.int64), **lattices}
         A = np.array(self.a) / s
         norms = np.linalg.norm(A, axis=1)
-        return (A / norms[:, None], (np.array(self.b) + A @ c) / norms, np.array(self.left, np.int64),
-                np.array(self.right, np.int64))
+        return {"node_a": A / norms[:, None], "node_b": (np.array(self.b) + A @ c) / norms,
+                "node_left": np.array(self.left, np.int64), "node_right": np.array(self.right, np.int64),
+                **lattices}
 
 
 class _Builder:
     """The construction over the regions' vertex sets (module docstring)."""
 
-    def __init__(self, regions, labels, budget, c, s):
+    def __init__(self, regions, labels, budget, c, s, laws_t, lattice_laws):
         self.labels = labels
         self.budget = budget
+        self.laws_t = laws_t
+        self.lattice_laws = lattice_laws
+        self.inexact = set()          # regions whose vertex sets stayed supersets (Qhull failed): no lattice
         large = len(regions) > _EXACT_PARTITION                      # (module docstring, Scale)
         self.exact_regions = _EXACT_REGIONS if large else len(regions)
         self.rng = np.random.default_rng(0)
@@ -487,9 +603,8 @@ class _Builder:
 
     # -- the tree ----------------------------------------------------------------------------------
 
-    def build(self) -> tuple[_Nodes, int]:
-        """The node tables and the root (child encoding)."""
-        nodes = _Nodes(self.n)
+    def build(self, nodes) -> int:
+        """Fills ``nodes``; returns the root (child encoding)."""
         root = [0]
         depth = np.min(self.hb[:, None] - self.Gb @ self.cheb.T, axis=0)
         # (the parent's child slot as list and index, regions, a ball (centre, radius) in each region's
@@ -503,10 +618,19 @@ class _Builder:
             slot, index, S, W, rho, V, X, path, fresh = stack.pop()
             if path:
                 S, W, rho, V = self._meeting_cell(S, W, rho, V, path)
-                laws = np.unique(self.labels[S])
-                if len(laws) < 2:         # one law; or none, a cell that meets no region: keep the default
-                    if len(laws):
-                        slot[index] = -(int(laws[0]) + 1)
+            laws = np.unique(self.labels[S])
+            if len(laws) < 2:             # one law; or none, a cell that meets no region: keep the default
+                if len(laws):
+                    slot[index] = -(int(laws[0]) + 1)
+                continue
+            if len(laws) <= self.lattice_laws:
+                if fresh:
+                    W, rho, V = self._clip(S, W, rho, V, path, fresh)
+                    fresh = 0
+                terms = None if self.inexact.intersection(S.tolist()) else self._lattice(S, V, laws)
+                if terms is not None:
+                    slot[index] = nodes.add_lattice(laws.tolist(), terms)
+                    self.budget(*nodes.sizes())
                     continue
             split = self._best(S, V, X, _COARSE_DIRECTIONS) if len(S) > self.exact_regions else None
             if split is not None and max(split[3].sum(), split[4].sum()) > _COARSE_PROGRESS * len(S):
@@ -523,7 +647,7 @@ class _Builder:
                         continue
             a, b, j, inL, inR = split
             node = nodes.add(a, b)
-            self.budget(len(nodes))
+            self.budget(*nodes.sizes())
             slot[index] = node
             children = []
             left = self.points[X] @ a <= b
@@ -536,7 +660,33 @@ class _Builder:
                                      [V[k] for k in np.flatnonzero(inside)], X[left != side],
                                      path + ((a, b, side, j),), fresh + 1))
             stack.extend(reversed(children))                  # left subtree first: pre-order
-        return nodes, root[0]
+        return root[0]
+
+    def _lattice(self, S, V, laws):
+        """Per input, the terms (bit masks over ``laws``) of the lattice form of the law on a cell where
+        the regions S have the exact vertex sets V of their parts, or None if that form does not
+        reproduce each region's law at its vertices (a part Qhull failed to clip, or rounding).
+
+        The law is continuous and affine on each part, and the cell's part of Theta_f is convex, so it
+        equals max over regions i of min over the laws j >= law i on part i (Tarela and Martinez 1999,
+        "Region configurations for realizability of lattice piecewise-linear models", Math. Comput.
+        Modelling 30). A term whose set holds another's is never the larger one and is dropped."""
+        local = np.searchsorted(laws, self.labels[S])
+        coeffs = self.laws_t[laws]                                   # (pieces, nu, n + 1)
+        slack = _LATTICE_SLACK * max(1.0, float(np.max(np.abs(coeffs))))
+        bits = 1 << np.arange(len(laws))
+        values = [np.einsum("vi,jki->vkj", np.hstack([v, np.ones((len(v), 1))]), coeffs) for v in V]
+        terms = []
+        for k in range(coeffs.shape[1]):
+            masks = {int(bits[np.min(y[:, k] - y[:, k, [i]], axis=0) >= -slack].sum())
+                     for y, i in zip(values, local)}
+            masks = sorted(m for m in masks if not any(o != m and o & m == o for o in masks))
+            for y, i in zip(values, local):
+                lattice = np.max([np.min(y[:, k][:, (m & bits) != 0], axis=1) for m in masks], axis=0)
+                if np.max(np.abs(lattice - y[:, k, i])) > 2 * slack:
+                    return None
+            terms.append(masks)
+        return terms
 
     def _meeting_cell(self, S, W, rho, V, path):
         """The regions of S whose part in the node's cell (the box and the half-spaces on its path)
@@ -560,7 +710,8 @@ class _Builder:
         """(W, rho, V) with V the vertex sets of the regions' parts in the cell, from those before the
         last ``fresh`` hyperplanes of the path: a part they cut is recomputed from its facets and the
         cutting hyperplanes, about its Chebyshev centre (which gives a new ball W, rho). Should Qhull
-        fail, the old vertices stay: a superset, so the sides stay conservative."""
+        fail, the old vertices stay: a superset, so the sides stay conservative (but no lattice leaf
+        holds that region, whose form needs the exact part)."""
         Gc, hc = _cell(self.Gb, self.hb, path)
         W, rho, V = W.copy(), rho.copy(), list(V)
         new = slice(len(hc) - fresh, None)                   # the rows of those hyperplanes
@@ -576,7 +727,7 @@ class _Builder:
                 try:
                     V[k] = vertices(self.lp, G[facet], h[facet], W[k])
                 except QhullError:
-                    pass
+                    self.inexact.add(int(r))
         return W, rho, V
 
     def _ball(self, G, h):

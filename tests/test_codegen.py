@@ -47,16 +47,30 @@ PLAIN = {
 }
 
 
-class Built:
-    """A spec taken through the pipeline once, rendered and loaded in both targets."""
+#: Two inputs and input limits, for trees with lattice leaves (per input terms).
+TWO_INPUTS = {
+    "name": "two",
+    "sample_time": 0.1,
+    "plant": {"model": "linear", "time": "discrete", "A": [[1.0, 0.1], [0.0, 0.9]],
+              "B": [[0.0, 0.05], [0.1, 0.1]], "C": [[1.0, 0.0], [0.0, 1.0]]},
+    "mpc": {"prediction_horizon": 5, "control_horizon": 2,
+            "weights": {"outputs": {"y1": 1.0, "y2": 0.5}, "input": 0.1}, "limits": {"input": [-1.0, 1.0]}},
+    "disturbance": {"model": "none"},
+    "explicit": {"box": {"state": {"x1": 3.0, "x2": 3.0}}},
+}
 
-    def __init__(self, spec, folder, build_dir, real="double"):
+
+class Built:
+    """A spec taken through the pipeline once, rendered and loaded in both targets; ``lattice_laws``
+    as in build_tree (lattice leaves in a small partition)."""
+
+    def __init__(self, spec, folder, build_dir, real="double", lattice_laws=None):
         self.spec = spec
         self.problem = build_mpqp(spec)
         self.partition = solve_mpqp(self.problem, max_regions=spec.explicit.max_regions)
         self.tree = build_tree(self.partition, self.problem.u0_from_z, self.problem.u0_from_theta,
                                spec.mpc.input_min, spec.mpc.input_max,
-                               max_table_bytes=spec.codegen.max_table_bytes)
+                               max_table_bytes=spec.codegen.max_table_bytes, lattice_laws=lattice_laws)
         self.kf = kalman_filter(spec)
         self.coverage = coverage_entry(certify_coverage(self.partition))
         self.files = {}
@@ -102,6 +116,26 @@ def plain(tmp_path_factory):
     return Built(spec_from_dict(PLAIN), tmp_path_factory.mktemp("plain"), tmp_path_factory.mktemp("b"))
 
 
+@pytest.fixture(scope="module")
+def cartpole_lattice(tmp_path_factory):
+    """cartpole_2n with lattice leaves of up to 8 laws (24 nodes instead of 317 when written)."""
+    return Built(load_spec(ROOT / "examples" / "cartpole_2n.toml"), tmp_path_factory.mktemp("lattice"),
+                 tmp_path_factory.mktemp("b"), lattice_laws=8)
+
+
+@pytest.fixture(scope="module")
+def two_inputs_lattice(tmp_path_factory):
+    return Built(spec_from_dict(TWO_INPUTS), tmp_path_factory.mktemp("two"), tmp_path_factory.mktemp("b"),
+                 lattice_laws=8)
+
+
+def test_lattice_fixtures_have_lattice_leaves(cartpole_lattice, two_inputs_lattice):
+    for b in (cartpole_lattice, two_inputs_lattice):
+        assert b.tree.n_lattices > 0 and b.py.N_LAWS == b.tree.n_laws
+        assert read_manifest(b.folder)["lattice_leaves"] == b.tree.n_lattices
+    assert two_inputs_lattice.spec.nu == 2
+
+
 def uniform(problem, n, seed, widen=1.0):
     c, s = 0.5 * (problem.ub + problem.lb), 0.5 * (problem.ub - problem.lb)
     return np.random.default_rng(seed).uniform(c - widen * s, c + widen * s, size=(n, problem.n_theta))
@@ -111,7 +145,7 @@ def uniform(problem, n, seed, widen=1.0):
 # The explicit law
 
 
-@pytest.mark.parametrize("name", ["cartpole", "limited", "plain"])
+@pytest.mark.parametrize("name", ["cartpole", "limited", "plain", "cartpole_lattice", "two_inputs_lattice"])
 def test_python_evaluate_is_the_tree(name, request):
     b = request.getfixturevalue(name)
     for theta in uniform(b.problem, 10_000, seed=1, widen=1.1):
@@ -123,7 +157,7 @@ def test_python_evaluate_is_the_tree(name, request):
         np.testing.assert_allclose(u, u_tree, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["cartpole", "limited"])
+@pytest.mark.parametrize("name", ["cartpole", "limited", "cartpole_lattice", "two_inputs_lattice"])
 def test_python_evaluate_is_the_online_mpc_inside_theta_f(name, request):
     b = request.getfixturevalue(name)
     inside = 0
@@ -148,7 +182,7 @@ def test_python_evaluate_is_the_partition_first_input(cartpole):
         np.testing.assert_allclose(u, u_part, rtol=0, atol=1e-8)
 
 
-@pytest.mark.parametrize("name", ["cartpole", "limited", "plain"])
+@pytest.mark.parametrize("name", ["cartpole", "limited", "plain", "cartpole_lattice", "two_inputs_lattice"])
 def test_c_double_is_the_python(name, request):
     b = request.getfixturevalue(name)
     for theta in uniform(b.problem, 10_000, seed=4, widen=1.2):
@@ -187,7 +221,7 @@ def min_margin(tree, theta):
     return margin
 
 
-@pytest.mark.parametrize("name", ["cartpole", "limited", "plain"])
+@pytest.mark.parametrize("name", ["cartpole", "limited", "plain", "cartpole_lattice", "two_inputs_lattice"])
 def test_statuses_and_bounds(name, request):
     b = request.getfixturevalue(name)
     lo, hi = b.spec.mpc.input_min, b.spec.mpc.input_max

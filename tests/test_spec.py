@@ -111,8 +111,9 @@ def test_defaults():
     assert spec.estimator.kind == "kalman"
     assert spec.theta_names == ("x.position", "x.velocity", "x.angle", "x.angle_rate", "d.force")
     np.testing.assert_array_equal(spec.explicit.theta_min, [-1, -2, -0.5, -4, -1])
-    assert (spec.codegen.real, spec.codegen.max_table_bytes, spec.explicit.max_regions) == \
-        ("double", 4194304, 100000)
+    assert (spec.codegen.real, spec.codegen.max_table_bytes, spec.codegen.lattice_laws,
+            spec.explicit.max_regions) == ("double", 4194304, None, 100000)
+    assert spec_from_dict({**data, "codegen": {"lattice_laws": 8}}).codegen.lattice_laws == 8
     with pytest.raises(ValueError):
         spec.explicit.theta_min[0] = 0.0          # specs are immutable
 
@@ -301,6 +302,8 @@ BAD = [
      "expected an integer, got a boolean"),
     (cartpole(**{"codegen.real": "single"}), "codegen.real", r"must be one of 'double' \| 'float'"),
     (cartpole(**{"codegen.max_table_bytes": 1.5}), "codegen.max_table_bytes", "expected an integer"),
+    (cartpole(**{"codegen.lattice_laws": 0}), "codegen.lattice_laws", "must be >= 1, got 0"),
+    (cartpole(**{"codegen.lattice_laws": 33}), "codegen.lattice_laws", "must be <= 32, got 33"),
     (linear(**{"plant.A": DELETE}), "plant.A", "required key is missing"),
     (linear(**{"plant.time": "discret"}), "plant.time",
      r"must be one of 'continuous' \| 'discrete', got 'discret' \(did you mean 'discrete'\?\)"),

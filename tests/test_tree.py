@@ -1,5 +1,6 @@
 """empc.tree: the point-location tree against sequential search, its laws, depth, statuses and budget."""
 
+import dataclasses
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -31,40 +32,55 @@ def random_mpqp(seed, n_z, n_theta, m):
                      rng.standard_normal((m, n_theta)), -np.ones(n_theta), np.ones(n_theta))
 
 
-def make_case(problem, Uz, Ut, u_min, u_max, partition=None):
+def make_case(problem, Uz, Ut, u_min, u_max, partition=None, **options):
     partition = empc.solve_mpqp(problem) if partition is None else partition
-    tree = build_tree(partition, Uz, Ut, u_min, u_max)
+    tree = build_tree(partition, Uz, Ut, u_min, u_max, **options)
     return SimpleNamespace(problem=problem, partition=partition, tree=tree, Uz=np.atleast_2d(Uz),
                            Ut=np.atleast_2d(Ut), u_min=np.asarray(u_min, float),
-                           u_max=np.asarray(u_max, float))
+                           u_max=np.asarray(u_max, float), options=options)
 
 
 RANDOM = {"random-2d": (2, 4, 2, 12), "random-3d": (0, 5, 3, 16)}      # seed, n_z, n_theta, m
 
+#: Trees with lattice leaves (cells of at most ``lattice_laws`` laws): a random mpQP of 201 regions,
+#: cartpole_2n (degenerate, its saturated laws shared by many regions), and a random mpQP with two
+#: inputs u0 = (z_1, z_2) in [-0.5, 0.5]^2: seed, n_z, n_theta, m, nu, lattice_laws.
+LATTICE = {"random-3d-lattice": (7, 6, 3, 20, 1, 8), "cartpole-lattice": (None, None, None, None, 1, 8),
+           "random-2u-lattice": (3, 5, 3, 16, 2, 4)}
+
 
 @pytest.fixture(scope="module")
 def built():
-    """Cases by name, each built once: random mpQPs with u0 = z_1 in [-0.5, 0.5], and cartpole_2n."""
+    """Cases by name, each built once: random mpQPs with u0 = z_1 in [-0.5, 0.5], cartpole_2n, and the
+    LATTICE cases."""
     cases = {}
 
     def get(name):
         if name not in cases:
-            if name == "cartpole":
+            lattice_laws = LATTICE[name][-1] if name in LATTICE else None
+            if name.startswith("cartpole"):
                 spec = empc.load_spec(EXAMPLES / "cartpole_2n.toml")
                 p = empc.build_mpqp(spec)
+                partition = cases["cartpole"].partition if "cartpole" in cases else None
                 cases[name] = make_case(p, p.u0_from_z, p.u0_from_theta, spec.mpc.input_min,
-                                        spec.mpc.input_max)
+                                        spec.mpc.input_max, partition, lattice_laws=lattice_laws)
             else:
-                seed, n_z, n_theta, m = RANDOM[name]
-                cases[name] = make_case(random_mpqp(seed, n_z, n_theta, m), np.eye(1, n_z),
-                                        np.zeros((1, n_theta)), [-0.5], [0.5])
+                seed, n_z, n_theta, m, nu = LATTICE[name][:5] if name in LATTICE else (*RANDOM[name], 1)
+                cases[name] = make_case(random_mpqp(seed, n_z, n_theta, m), np.eye(nu, n_z),
+                                        np.zeros((nu, n_theta)), [-0.5] * nu, [0.5] * nu,
+                                        lattice_laws=lattice_laws)
         return cases[name]
 
     return get
 
 
-@pytest.fixture(params=[*RANDOM, "cartpole"])
+@pytest.fixture(params=[*RANDOM, "cartpole", *LATTICE])
 def case(request, built):
+    return built(request.param)
+
+
+@pytest.fixture(params=list(LATTICE))
+def lattice_case(request, built):
     return built(request.param)
 
 
@@ -100,19 +116,22 @@ def close(u, v):
 # -- point location ---------------------------------------------------------------------------------
 
 def test_leaf_law_is_the_located_regions_law(case):
+    # the leaf's law (or lattice form) is the located region's law; well inside a region, a law's leaf
+    # is that region's law label
     tree, partition = case.tree, case.partition
-    located = wrong_value = wrong_label = deep = 0
+    located = wrong_value = wrong_label = deep = lattice = 0
     for theta in box_samples(case.problem, SAMPLES):
         i = partition.locate(theta)
         if i is None:
             continue
         located += 1
         leaf = tree.leaf(theta)
-        wrong_value += not close(law_u0(tree, leaf, theta), region_u0(case, i, theta))
-        if partition.violations(theta)[i] < -1e-6:           # well inside: the label itself must match
-            deep += 1
+        lattice += leaf >= tree.n_laws
+        wrong_value += not close(tree.u0(theta), region_u0(case, i, theta))
+        if partition.violations(theta)[i] < -1e-6 and leaf < tree.n_laws:   # well inside a law's leaf:
+            deep += 1                                                       # the label itself must match
             wrong_label += leaf != tree.region_law[i]
-    assert located >= SAMPLES // 2 and deep >= located // 2
+    assert located >= SAMPLES // 2 and (lattice >= 100 if tree.n_lattices else deep >= located // 2)
     assert wrong_value == 0 and wrong_label == 0
 
 
@@ -128,10 +147,13 @@ def test_evaluate_inside_is_the_clipped_law(case):
 
 
 def test_every_law_is_a_leaf_and_structure_is_valid(case):
+    # every law is a leaf or a piece of a lattice leaf; every lattice leaf is reached once
     tree = case.tree
     children = np.concatenate([tree.node_left, tree.node_right])
     assert tree.root == 0 and tree.n_nodes > 0
-    assert set((-(children[children < 0] + 1)).tolist()) == set(range(tree.n_laws))
+    leaves = -(children[children < 0] + 1)
+    assert set(leaves[leaves < tree.n_laws].tolist()) | set(tree.lattice_law.tolist()) == set(range(tree.n_laws))
+    assert sorted(leaves[leaves >= tree.n_laws].tolist()) == list(range(tree.n_laws, tree.n_laws + tree.n_lattices))
     nodes = np.flatnonzero(tree.node_left >= 0)
     assert np.all(tree.node_left[nodes] > nodes)
     assert sorted(children[children >= 0].tolist()) == list(range(1, tree.n_nodes))   # each node once
@@ -219,16 +241,16 @@ def leaves_hold_located_law(case, tree, n, seed):
 @pytest.fixture(scope="module")
 def coarse_case():
     """A random mpQP of 201 regions (3 parameters) built as a large partition (more regions than
-    _EXACT_PARTITION, lowered to 64): nodes of more than _EXACT_REGIONS regions are split coarsely. The
-    sweeps of the first build are recorded; a second build checks determinism."""
+    _EXACT_PARTITION, lowered to 64) without lattice leaves: nodes of more than _EXACT_REGIONS regions
+    are split coarsely. The sweeps of the first build are recorded; a second build checks determinism."""
     problem = random_mpqp(7, 6, 3, 20)
     partition = empc.solve_mpqp(problem)
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(empc.tree, "_EXACT_PARTITION", 64)
         with pytest.MonkeyPatch.context() as record:
             sweeps = record_sweeps(record)
-            case = make_case(problem, np.eye(1, 6), np.zeros((1, 3)), [-0.5], [0.5], partition)
-        again = build_tree(partition, case.Uz, case.Ut, case.u_min, case.u_max)
+            case = make_case(problem, np.eye(1, 6), np.zeros((1, 3)), [-0.5], [0.5], partition, lattice_laws=1)
+        again = build_tree(partition, case.Uz, case.Ut, case.u_min, case.u_max, lattice_laws=1)
     return case, again, sweeps
 
 
@@ -249,7 +271,7 @@ def test_coarse_split_without_progress_is_made_exact(coarse_case, monkeypatch):
     monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)
     monkeypatch.setattr(empc.tree, "_COARSE_PROGRESS", 0.5)
     sweeps = record_sweeps(monkeypatch)
-    tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max)
+    tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, lattice_laws=1)
     dropped = [(before, size) for before, (size, *count) in zip(sweeps, sweeps[1:])
                if not count and size > empc.tree._EXACT_REGIONS]
     assert dropped and all(before == (size, empc.tree._COARSE_DIRECTIONS) for before, size in dropped)
@@ -312,6 +334,86 @@ def test_cartpole_regions_share_the_saturated_laws(cartpole):
     assert tree.n_laws < len(cartpole.partition)
 
 
+# -- lattice leaves ---------------------------------------------------------------------------------
+
+def test_lattice_leaves_shrink_the_tree(lattice_case):
+    # against the exact tree of the same partition (every leaf one law): 3.5-13x fewer nodes and
+    # 1.5-4.7x fewer table bytes when written, about the same worst-case multiply-adds
+    c = lattice_case
+    exact = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, lattice_laws=1)
+    assert exact.n_lattices == 0 and c.tree.n_lattices > 0
+    assert c.tree.n_nodes <= exact.n_nodes / 3 and c.tree.table_bytes() < exact.table_bytes()
+    assert c.tree.worst_case_multiply_adds() <= 1.25 * exact.worst_case_multiply_adds()
+    assert np.diff(c.tree.lattice_first).max() <= c.options["lattice_laws"]
+
+
+def test_lattice_leaves_by_default_only_in_large_partitions(cartpole, coarse_case, monkeypatch):
+    assert cartpole.tree.n_lattices == 0                     # 99 regions: built exactly
+    case = coarse_case[0]
+    monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)  # its 201 regions count as large
+    tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max)
+    assert tree.n_lattices > 0 and np.diff(tree.lattice_first).max() <= empc.tree._LATTICE_LAWS
+
+
+def two_box_partition(right_gain, right_offset):
+    """theta in [-1, 1]^2 as two boxes split at theta_1 = 0: z = theta_1 on the left, z = right_gain'
+    theta + right_offset on the right."""
+    box = SimpleNamespace(lb=-np.ones(2), ub=np.ones(2))
+    regions = [box_region([-1, -1], [0, 1], [1.0, 0.0], 0.0), box_region([0, -1], [1, 1], right_gain, right_offset)]
+    return Partition(box, regions, (np.vstack([np.eye(2), -np.eye(2)]), np.ones(4)))
+
+
+def test_continuous_law_is_one_lattice_leaf():
+    # z = theta_1 left of 0, -theta_1 right of it: z = min(theta_1, -theta_1), a lattice leaf at the root
+    tree = build_tree(two_box_partition([-1.0, 0.0], 0.0), [[1.0]], np.zeros((1, 2)), [-np.inf], [np.inf],
+                      lattice_laws=2)
+    assert (tree.n_nodes, tree.n_lattices, tree.root) == (0, 1, -(tree.n_laws + 1))
+    assert tree.term_mask.tolist() == [3]
+    for theta in np.random.default_rng(3).uniform(-1, 1, (200, 2)):
+        assert tree.u0(theta)[0] == pytest.approx(-abs(theta[0]), abs=1e-12)
+    assert tree.worst_case_multiply_adds() == 2 * 2 + 4          # two pieces; four bounds
+
+
+def test_discontinuous_law_is_split_not_a_lattice():
+    # z = theta_1 left of 0, z = 1 right of it: no lattice form has both pieces, so the cell is split
+    tree = build_tree(two_box_partition([0.0, 0.0], 1.0), [[1.0]], np.zeros((1, 2)), [-np.inf], [np.inf],
+                      lattice_laws=2)
+    assert tree.n_lattices == 0 and tree.n_nodes == 1
+    assert tree.u0([-0.5, 0.3])[0] == pytest.approx(-0.5) and tree.u0([0.5, 0.3])[0] == pytest.approx(1.0)
+
+
+def test_no_lattice_leaf_holds_a_part_qhull_failed_to_clip(built, monkeypatch):
+    # a part whose vertices stay a superset (Qhull fails when clipping it) may not take a lattice form,
+    # whose terms need the part's own vertices: with every clip failing, the tree splits those cells
+    c = built("random-3d-lattice")
+    calls = iter(range(10**9))
+    real = empc.tree.vertices
+
+    def failing(*args, **kwargs):
+        if next(calls) >= len(c.partition):           # the regions' own vertices first, then the clips
+            raise empc.tree.QhullError("refused")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(empc.tree, "vertices", failing)
+    tree = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, lattice_laws=8)
+    assert tree.n_lattices < c.tree.n_lattices
+    for theta in box_samples(c.problem, 2000, seed=12):
+        i = c.partition.locate(theta)
+        if i is not None:
+            assert close(tree.u0(theta), region_u0(c, i, theta))
+
+
+def test_tree_rejects_lattice_terms_beyond_their_pieces(lattice_case):
+    t = lattice_case.tree
+    mask = t.term_mask.copy()
+    mask[0] = 1 << int(np.diff(t.lattice_first)[0])          # a bit past the first leaf's pieces
+    fields = {f.name: getattr(t, f.name) for f in dataclasses.fields(t)}
+    with pytest.raises(ValueError, match="lattice leaf"):
+        Tree(**{**fields, "term_mask": mask})
+    with pytest.raises(ValueError, match="lattice_law"):
+        Tree(**{**fields, "lattice_law": np.full_like(t.lattice_law, t.n_laws)})
+
+
 # -- statuses ---------------------------------------------------------------------------------------
 
 def test_outside_theta_f_status_1_within_bounds(case):
@@ -326,7 +428,7 @@ def test_outside_theta_f_status_1_within_bounds(case):
         outside += infeasible
         assert status == (1 if infeasible else 0)
         assert np.all(case.u_min <= u) and np.all(u <= case.u_max)
-        assert close(u, np.clip(law_u0(tree, tree.leaf(theta), theta), case.u_min, case.u_max))
+        assert close(u, np.clip(tree.u0(theta), case.u_min, case.u_max))
     assert outside >= 100
 
 
@@ -359,14 +461,28 @@ def test_table_bytes_and_multiply_adds_follow_the_arrays(case):
     reals = (sum(getattr(tree, name).size for name in ("node_a", "node_b", "law_F", "law_g", "u_min", "u_max"))
              + tree.feasible_E[~bounds].size + tree.feasible_e[~bounds].size + 2 * bounds.sum())
     ints = tree.node_left.size + tree.node_right.size + bounds.sum()
+    if tree.n_lattices:
+        ints += sum(getattr(tree, name).size for name in ("lattice_first", "lattice_law", "term_first", "term_mask"))
     assert tree.table_bytes() == 8 * reals + 4 * ints
     assert tree.table_bytes(real_size=4) == 4 * reals + 4 * ints
     n = tree.n_theta
-    assert tree.worst_case_multiply_adds() == (tree.depth * n + (~bounds).sum() * n + bounds.sum()
-                                               + tree.nu * n)
+    assert tree.worst_case_multiply_adds() == (walk_rows(tree, tree.root) * n + (~bounds).sum() * n
+                                               + bounds.sum())
+    if not tree.n_lattices:
+        assert walk_rows(tree, tree.root) == tree.depth + tree.nu
     assert tree.stats() == {"depth": tree.depth, "nodes": tree.n_nodes, "laws": tree.n_laws,
-                            "regions": len(case.partition), "table_bytes": tree.table_bytes(),
-                            "multiply_adds": tree.worst_case_multiply_adds()}
+                            "regions": len(case.partition), "lattice_leaves": tree.n_lattices,
+                            "table_bytes": tree.table_bytes(), "multiply_adds": tree.worst_case_multiply_adds()}
+
+
+def walk_rows(tree, node):
+    """The most rows of n_theta multiply-adds on a walk from ``node``: a test per node, nu at a law's
+    leaf, nu per piece at a lattice leaf."""
+    if node < 0:
+        leaf = -(node + 1)
+        pieces = 1 if leaf < tree.n_laws else np.diff(tree.lattice_first)[leaf - tree.n_laws]
+        return tree.nu * pieces
+    return 1 + max(walk_rows(tree, tree.node_left[node]), walk_rows(tree, tree.node_right[node]))
 
 
 def test_budget_is_exact(random_case):

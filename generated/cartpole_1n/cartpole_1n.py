@@ -2562,9 +2562,9 @@ def evaluate(theta):
     theta = _vector(theta, N_THETA, "theta")
     if not all(math.isfinite(t) for t in theta):
         return list(U_REST), STATUS_INVALID
-    law = locate(theta)
+    leaf = locate(theta)
     u = []
-    for f, g, lo, hi, rest in zip(_LAW_F[law], _LAW_G[law], U_MIN, U_MAX, U_REST):
+    for f, g, lo, hi, rest in zip(_LAW_F[leaf], _LAW_G[leaf], U_MIN, U_MAX, U_REST):
         s = _dot(f, theta) + g
         if s != s:                      # inf - inf in a huge theta: the fallback
             s = rest

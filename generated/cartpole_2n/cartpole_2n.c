@@ -860,7 +860,7 @@ int cartpole_2n_locate(const cartpole_2n_real *theta)
 
 int cartpole_2n_evaluate(const cartpole_2n_real *theta, cartpole_2n_real *u)
 {
-    int i, k, law, out;
+    int i, k, leaf, out;
     for (i = 0; i < CARTPOLE_2N_N_THETA; ++i) {
         if (!isfinite(theta[i])) {
             for (k = 0; k < CARTPOLE_2N_N_U; ++k) {
@@ -870,9 +870,9 @@ int cartpole_2n_evaluate(const cartpole_2n_real *theta, cartpole_2n_real *u)
         }
     }
     out = outside(theta);               /* first: it overlaps with the walk */
-    law = cartpole_2n_locate(theta);
+    leaf = cartpole_2n_locate(theta);
     for (k = 0; k < CARTPOLE_2N_N_U; ++k) {
-        const int row = law * CARTPOLE_2N_N_U + k;
+        const int row = leaf * CARTPOLE_2N_N_U + k;
         cartpole_2n_real s = dot(&law_f[row * CARTPOLE_2N_N_THETA], theta, CARTPOLE_2N_N_THETA) + law_g[row];
         if (s != s) {                   /* inf - inf in a huge theta: the fallback */
             s = u_rest[k];
