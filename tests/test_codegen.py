@@ -241,6 +241,11 @@ def test_statuses_and_bounds(name, request):
             u, status = law.evaluate(theta)
             assert status in (0, 1)
             assert np.all(np.asarray(u) >= lo) and np.all(np.asarray(u) <= hi)
+    # a huge finite theta overflows the laws (inf - inf): the fallback, the same in both targets
+    huge = np.where(np.arange(b.problem.n_theta) % 2, -1e308, 1e308)
+    (u_py, status_py), (u_c, status_c) = b.py.evaluate(huge), b.c.evaluate(huge)
+    assert status_py == status_c == 1 and np.array_equal(u_py, u_c)
+    assert np.all(np.asarray(u_c) >= lo) and np.all(np.asarray(u_c) <= hi)
     with pytest.raises(ValueError, match="theta must have"):
         b.py.evaluate([0.0])
 
