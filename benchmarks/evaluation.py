@@ -11,7 +11,8 @@ box with a fixed seed, and every method runs on (a prefix of) that same pool:
   the branch predictor to learn part of the walks). Each run also times the parts alone (tree walk,
   law, Theta_f test), the harness loop alone, and the bound kernel: depth rows of the node table tested
   against each theta, depth x (n_theta + 1) multiply-adds without branches, the arithmetic of the
-  deepest walk at the machine's throughput;
+  deepest walk at the machine's throughput (with lattice leaves: the rows of the worst walk and its
+  leaf's laws beyond one, ``bound_rows``);
 - the generated Python ``evaluate(theta)``, 10^4 calls (best of 3 repeats);
 - the online QP of the same spec (``build_mpqp``), 500 calls each (best of 3 repeats), each solver
   called as a user would through its Python API: clarabel direct (a ``DefaultSolver`` per call on the
@@ -24,13 +25,13 @@ box with a fixed seed, and every method runs on (a prefix of) that same pool:
 Prints one markdown table per controller: time per evaluation, ratio to the generated C and the largest
 |u - u_C| on theta inside Theta_f (``--skip-controllers`` leaves them out). Then one row per control
 horizon of cartpole_2n's spec (``--horizons``, default 5 .. 9, 99 .. 993 regions; horizon 10 has 1615,
-whose tree takes long): regions, laws, enumeration and tree build time, depth, nodes, table bytes against nodes x
-(n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound kernel. Then one row per
-POP mpQP1 problem (``--pop``, default pop_mpqp1_013 and pop_mpqp1_041, 391 and 523 regions) for
-the law u0 = z_1: the same tree columns, and the tree walk timed in Python, since without a spec there
-is no generated C. Larger builds are long (horizon 9: about 9 min of CPU; pop_mpqp1_012, 1047 regions:
-4 min; pop_mpqp1_001, 3529 regions: over 480,000 nodes and 20 min, unfinished when measured):
-``--pop`` with no names skips these rows. Partitions are cached
+whose tree takes long): regions, laws, enumeration and tree build time, depth, nodes, lattice leaves,
+table bytes against nodes x (n_theta + 1) + laws x n_u x (n_theta + 1) doubles, C time against the bound
+kernel. Then one row per POP mpQP1 problem (``--pop``, default pop_mpqp1_013 and pop_mpqp1_041, 391 and
+523 regions) for the law u0 = z_1: the same tree columns, the worst-case multiply-adds, and the walk with
+its leaf's law timed in Python (``Tree.u0``), since without a spec there is no generated C. Larger builds
+are long (horizon 9: 5 min of CPU; pop_mpqp1_012, 1047 regions: 47 s): ``--pop`` with no names skips
+these rows. Partitions are cached
 in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or the problem's matrices) and the
 enumerator's sources. Tree build times are CPU seconds (numpy on one thread), the others wall-clock on
 this machine; compare them within one run.
@@ -88,10 +89,11 @@ OSQP_TIGHT = 1e-7           # eps_abs and eps_rel
 # exactly as in a user's build). Arguments: theta file (n * N_THETA doubles), n, evaluations, repeats,
 # u file (the first pass's u, n * N_U doubles). Each repeat runs the evaluations cycling over the pool
 # for: the whole evaluate; its parts alone (the tree walk, the leaf's law at a precomputed leaf, the
-# Theta_f test); the bound kernel, DEPTH rows of the node table tested against every theta (DEPTH x
-# (N_THETA + 1) multiply-adds with no branch and no dependence between rows: the arithmetic of the
-# deepest walk at the machine's throughput); the loop alone (reading theta, the checksum). Prints the
-# best ns per evaluation of each, then a checksum.
+# Theta_f test); the bound kernel, {bound_rows} rows of the node table tested against every theta
+# ({bound_rows} x (N_THETA + 1) multiply-adds with no branch and no dependence between rows: the
+# arithmetic of the deepest walk at the machine's throughput; with lattice leaves the walk to one and
+# its pieces beyond one law); the loop alone (reading theta, the checksum). Prints the best ns per
+# evaluation of each, then a checksum.
 HARNESS = r"""#define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -129,14 +131,14 @@ static double run(int kind, const double *theta, const int *leaf, long n, long e
         case 2:
             for (k = 0; k < N_U; ++k) {{
                 const int row = leaf[j] * N_U + k;
-                checksum += dot(&law_f[row * N_THETA], t, N_THETA) + law_g[row];
+                checksum += {law};
             }}
             break;
         case 3:
             checksum += outside(t);
             break;
         case 4:
-            for (k = 0; k < {prefix}_DEPTH; ++k) {{
+            for (k = 0; k < {bound_rows}; ++k) {{
                 checksum += dot(&node_a[(k % N_NODES) * N_THETA], t, N_THETA) <= node_b[k % N_NODES];
             }}
             break;
@@ -218,13 +220,24 @@ def _run(command):
     return result.stdout
 
 
-def compile_harness(folder, name, build_dir):
-    """The harness binary for the generated C in ``folder``."""
+def compile_harness(folder, name, build_dir, bound_rows, lattices=False):
+    """The harness binary for the generated C in ``folder``, whose bound kernel tests ``bound_rows`` rows
+    (``bound_rows(tree)``); ``lattices``: the tree has lattice leaves."""
     build_dir = Path(build_dir)
     source, binary = build_dir / f"bench_{name}.c", build_dir / f"bench_{name}"
-    source.write_text(HARNESS.format(name=name, prefix=name.upper()), encoding="utf-8")
+    prefix = name.upper()
+    law = "dot(&law_f[row * N_THETA], t, N_THETA) + law_g[row]"
+    if lattices:
+        law = f"(leaf[j] >= {prefix}_N_LAWS ? lattice(leaf[j] - {prefix}_N_LAWS, k, t) : {law})"
+    source.write_text(HARNESS.format(name=name, prefix=prefix, law=law, bound_rows=bound_rows), encoding="utf-8")
     _run([find_compiler(), *C_FLAGS, "-I", str(folder), "-o", str(binary), str(source), "-lm"])
     return binary
+
+
+def bound_rows(tree):
+    """Rows of the bound kernel: the worst walk and law's rows beyond one law (the depth without lattice
+    leaves)."""
+    return tree.worst_rows - tree.nu
 
 
 def time_c(binary, thetas, nu, build_dir, evaluations=C_EVALUATIONS):
@@ -384,7 +397,7 @@ def benchmark(name, seed, build_dir):
     thetas = rng.uniform(lo, hi, size=(POOL, n_theta))
     distinct = rng.uniform(lo, hi, size=(C_EVALUATIONS, n_theta))
 
-    binary = compile_harness(folder, name, build_dir)
+    binary = compile_harness(folder, name, build_dir, manifest["depth"], manifest["lattice_leaves"] > 0)
     c_ns, u_c = time_c(binary, thetas, nu, build_dir)
     c_distinct, _ = time_c(binary, distinct, nu, build_dir)
     status = np.array([module.evaluate(list(theta))[1] for theta in thetas])
@@ -469,11 +482,12 @@ def large(seed, build_dir, horizons):
     """One row per cart-pole control horizon: partition and tree sizes, build times, C against the bound."""
     raw = tomllib.loads((ROOT / "examples" / "cartpole_2n.toml").read_text(encoding="utf-8"))
     print("### Larger partitions: cart-pole (cartpole_2n with longer control horizons)\n")
-    print(f"C: {C_EVALUATIONS:.0e} distinct theta uniform in the box; bound: the kernel of depth x "
-          f"(n_theta + 1) multiply-adds (see the controllers above).\n")
-    print("| control horizon | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | table bytes "
-          "| / formula | C evaluate (ns) | bound kernel (ns) | evaluate / bound |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"C: {C_EVALUATIONS:.0e} distinct theta uniform in the box; bound: the kernel of bound rows x "
+          f"(n_theta + 1) multiply-adds (see the controllers above; the depth without lattice leaves, with them "
+          f"the worst walk and its leaf's pieces beyond one law).\n")
+    print("| control horizon | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | lattice leaves "
+          "| table bytes | / formula | bound rows | C evaluate (ns) | bound kernel (ns) | evaluate / bound |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for horizon in horizons:
         data = copy.deepcopy(raw)
         data["name"] = f"cartpole_nu{horizon}"
@@ -488,12 +502,14 @@ def large(seed, build_dir, horizons):
         for file_name, content in render(spec, tree, kalman_filter(spec), targets=("c",)).items():
             (folder / file_name).write_bytes(content)
         thetas = np.random.default_rng(seed).uniform(problem.lb, problem.ub, size=(C_EVALUATIONS, problem.n_theta))
-        ns, _ = time_c(compile_harness(folder, spec.name, build_dir), thetas, spec.nu, build_dir)
+        ns, _ = time_c(compile_harness(folder, spec.name, build_dir, bound_rows(tree), tree.n_lattices > 0),
+                       thetas, spec.nu, build_dir)
         stats = tree.stats()
         formula = _formula_bytes(stats, problem.n_theta, spec.nu)
         print(f"| {horizon} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | "
-              f"{stats['depth']} | {stats['nodes']} | {stats['table_bytes']} | {stats['table_bytes'] / formula:.2f} "
-              f"| {ns['evaluate']:.1f} | {ns['bound']:.1f} | {ns['evaluate'] / ns['bound']:.2f} |", flush=True)
+              f"{stats['depth']} | {stats['nodes']} | {stats['lattice_leaves']} | {stats['table_bytes']} | "
+              f"{stats['table_bytes'] / formula:.2f} | {bound_rows(tree)} | {ns['evaluate']:.1f} | {ns['bound']:.1f} "
+              f"| {ns['evaluate'] / ns['bound']:.2f} |", flush=True)
     print()
 
 
@@ -501,11 +517,11 @@ def large_pop(seed, names):
     """One row per POP mpQP1 problem (``--pop``): the tree of u0 = z_1, unbounded. These problems have no
     spec, hence no generated C (the C renders a spec's controller): the walk is timed in Python."""
     print("### Larger partitions: POP mpQP1 (u0 = z_1, no input bounds)\n")
-    print(f"No spec, so no generated C: the tree walk is ``Tree.leaf`` in Python on {PYTHON_WALKS} theta "
-          f"uniform in the box (seed {seed}).\n")
-    print("| problem | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | table bytes "
-          "| / formula | n_theta | Python tree walk (us) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"No spec, so no generated C: the walk and the leaf's law are ``Tree.u0`` in Python on {PYTHON_WALKS} "
+          f"theta uniform in the box (seed {seed}).\n")
+    print("| problem | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | lattice leaves "
+          "| table bytes | / formula | n_theta | worst multiply-adds | Python Tree.u0 (us) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     problems = dict((label.split(" ")[1].strip("()"), problem) for label, problem in pop_problems())
     for name in names:
         problem = problems[name]
@@ -513,13 +529,14 @@ def large_pop(seed, names):
         tree, build = _timed_tree(partition, np.eye(1, problem.n_z), np.zeros((1, problem.n_theta)),
                                   [-np.inf], [np.inf])
         thetas = np.random.default_rng(seed).uniform(problem.lb, problem.ub, size=(PYTHON_WALKS, problem.n_theta))
-        walk = min(timeit.repeat(lambda: [tree.leaf(theta) for theta in thetas], number=1,
+        walk = min(timeit.repeat(lambda: [tree.u0(theta) for theta in thetas], number=1,
                                  repeat=PYTHON_REPEATS)) / PYTHON_WALKS
         stats = tree.stats()
         formula = _formula_bytes(stats, problem.n_theta, 1)
         print(f"| {name} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | "
-              f"{stats['depth']} | {stats['nodes']} | {stats['table_bytes']} | {stats['table_bytes'] / formula:.2f} "
-              f"| {problem.n_theta} | {walk * 1e6:.1f} |", flush=True)
+              f"{stats['depth']} | {stats['nodes']} | {stats['lattice_leaves']} | {stats['table_bytes']} | "
+              f"{stats['table_bytes'] / formula:.2f} | {problem.n_theta} | {stats['multiply_adds']} | "
+              f"{walk * 1e6:.1f} |", flush=True)
     print()
 
 
