@@ -30,6 +30,9 @@ from .errors import BudgetError, EmpcError, InfeasibleError
 from .output import MANIFEST, OutputError, check_output_dir, check_replaceable, clean_stale, write_folder
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "codegen_templates"
+
+#: The C99 type of a lattice table entry of each byte size (``tree.lattice_bytes``).
+_UINT_LEAST = {1: "uint_least8_t", 2: "uint_least16_t", 4: "uint_least32_t"}
 TARGETS = ("python", "c")
 REALS = ("double", "float")
 
@@ -367,7 +370,7 @@ def _common_context(spec, tree, kf, spec_hash) -> dict:
         "n_facets": str(int((~tree.feasible_bounds).sum())),
         "depth": str(tree.depth),
         "n_lattices": tree.n_lattices,
-        "max_pieces": str(int(np.diff(tree.lattice_first).max(initial=0))),
+        "max_pieces": str(tree.most_pieces),
         "root": str(int(tree.root)),
         "status_ok": str(STATUS_OK),
         "status_outside": str(STATUS_OUTSIDE),
@@ -420,6 +423,8 @@ def _lattice_term_first(tree):
 
 
 def _c_tables(tree, kf, real) -> dict:
+    from .tree import lattice_bytes
+
     number = _double if real == "double" else _single
 
     def rows(M, pad_width=1):
@@ -443,7 +448,9 @@ def _c_tables(tree, kf, real) -> dict:
         "lattice_first": ints(tree.lattice_first),
         "lattice_law": ints(tree.lattice_law),
         "term_first": ints(tree.term_first),
-        "term_mask": [", ".join(f"{int(v)}UL" for v in tree.term_mask)],
+        "term_mask": [", ".join(f"{int(v)}U" for v in tree.term_mask)],
+        "law_index_type": _UINT_LEAST[lattice_bytes(tree.n_laws, tree.most_pieces)[0]],
+        "mask_type": _UINT_LEAST[lattice_bytes(tree.n_laws, tree.most_pieces)[1]],
         "law_F": rows(law_F),
         "law_g": rows(tree.law_g),
         "bound_index": ints(_bounds(tree)[0]),

@@ -267,6 +267,11 @@ class Tree:
     def n_lattices(self) -> int:
         return len(self.lattice_first) - 1
 
+    @property
+    def most_pieces(self) -> int:
+        """The most laws of one lattice leaf (0 without lattice leaves)."""
+        return int(np.diff(self.lattice_first).max(initial=0))
+
     @cached_property
     def _levels(self) -> tuple[int, int]:
         """(depth, rows): the largest number of hyperplane tests on a root-to-leaf path, and of node tests
@@ -309,7 +314,7 @@ class Tree:
         bounds = int(self.feasible_bounds.sum())
         return _table_bytes(self.n_nodes, self.n_laws, self.nu, self.n_theta, bounds,
                             len(self.feasible_e) - bounds, real_size,
-                            (self.n_lattices, len(self.lattice_law), len(self.term_mask)))
+                            (self.n_lattices, len(self.lattice_law), len(self.term_mask), self.most_pieces))
 
     def worst_case_multiply_adds(self) -> int:
         """Multiply-adds of one evaluation at worst: the tree walk and the law (every piece of a lattice
@@ -373,13 +378,25 @@ def _print_progress(info):
     print(f"  tree: {info['nodes']} nodes, {info['elapsed']:.1f} s", file=sys.stderr, flush=True)
 
 
-def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size, lattices=(0, 0, 0)):
-    """Bytes of the C tables (Tree.table_bytes); ``lattices``: (leaves, pieces, terms), whose tables
-    (int32 offsets and laws, 32-bit masks) are there only with lattice leaves."""
+def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size, lattices=(0, 0, 0, 0)):
+    """Bytes of the C tables (Tree.table_bytes); ``lattices``: (leaves, pieces, terms, most pieces of a
+    leaf), whose tables (int32 offsets, laws and masks of ``lattice_bytes``) are there only with
+    lattice leaves."""
     reals = n_nodes * (n_theta + 1) + n_laws * nu * (n_theta + 1) + n_facets * (n_theta + 1) + 2 * n_bounds + 2 * nu
-    leaves, pieces, terms = lattices
-    ints = 2 * n_nodes + n_bounds + ((leaves + 1) + pieces + (leaves * nu + 1) + terms if leaves else 0)
-    return real_size * reals + _INDEX_BYTES * ints
+    size = real_size * reals + _INDEX_BYTES * (2 * n_nodes + n_bounds)
+    leaves, pieces, terms, most = lattices
+    if leaves:
+        law_bytes, mask_bytes = lattice_bytes(n_laws, most)
+        size += _INDEX_BYTES * (leaves + 1 + leaves * nu + 1) + law_bytes * pieces + mask_bytes * terms
+    return size
+
+
+def lattice_bytes(n_laws, most_pieces) -> tuple[int, int]:
+    """Bytes of one law index and of one term mask in the C lattice tables: the narrowest of 1, 2, 4
+    (C99's uint_least types) that holds n_laws - 1 and most_pieces bits."""
+    def narrowest(bits):
+        return next(size for size in (1, 2, 4) if bits <= 8 * size)
+    return narrowest(max(1, int(n_laws - 1).bit_length())), narrowest(most_pieces)
 
 
 def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_bytes=None,
@@ -441,7 +458,7 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         progress = _print_progress
     started = last_report = time.perf_counter()
 
-    def budget(n_nodes, lattices=(0, 0, 0)):
+    def budget(n_nodes, lattices=(0, 0, 0, 0)):
         nonlocal last_report
         if progress is not None and time.perf_counter() - last_report > 1.0:
             last_report = time.perf_counter()
@@ -513,18 +530,20 @@ class _Nodes:
         self.n, self.n_laws, self.nu = n, n_laws, nu
         self.a, self.b, self.left, self.right = [], [], [], []
         self.lattice_first, self.lattice_law, self.term_first, self.term_mask = [0], [], [0], []
+        self.most = 0                                        # pieces of the largest lattice leaf
 
     def __len__(self):
         return len(self.b)
 
     def sizes(self):
-        """(nodes, (lattice leaves, pieces, terms)) so far, for the budget."""
-        return len(self.b), (len(self.lattice_first) - 1, len(self.lattice_law), len(self.term_mask))
+        """(nodes, (lattice leaves, pieces, terms, most pieces of a leaf)) so far, for the budget."""
+        return len(self.b), (len(self.lattice_first) - 1, len(self.lattice_law), len(self.term_mask), self.most)
 
     def add_lattice(self, laws, terms):
         """A lattice leaf of pieces ``laws`` and, per input, its term masks: the leaf's child code."""
         self.lattice_law.extend(laws)
         self.lattice_first.append(len(self.lattice_law))
+        self.most = max(self.most, len(laws))
         for masks in terms:
             self.term_mask.extend(masks)
             self.term_first.append(len(self.term_mask))

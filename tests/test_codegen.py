@@ -133,6 +133,10 @@ def test_lattice_fixtures_have_lattice_leaves(cartpole_lattice, two_inputs_latti
     for b in (cartpole_lattice, two_inputs_lattice):
         assert b.tree.n_lattices > 0 and b.py.N_LAWS == b.tree.n_laws
         assert read_manifest(b.folder)["lattice_leaves"] == b.tree.n_lattices
+        # at most 8 laws per leaf and fewer than 256 laws: one byte per law index and per term mask
+        c = b.files[f"{b.spec.name}.c"].decode()
+        assert "static const uint_least8_t lattice_law[]" in c and "static const uint_least8_t term_mask[]" in c
+        assert f"#define {b.spec.name.upper()}_TABLE_BYTES {b.tree.table_bytes()}" in b.files[f"{b.spec.name}.h"].decode()
     assert two_inputs_lattice.spec.nu == 2
 
 

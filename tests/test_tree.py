@@ -460,11 +460,15 @@ def test_table_bytes_and_multiply_adds_follow_the_arrays(case):
     assert np.all(np.count_nonzero(tree.feasible_E[~bounds], axis=1) != 1)
     reals = (sum(getattr(tree, name).size for name in ("node_a", "node_b", "law_F", "law_g", "u_min", "u_max"))
              + tree.feasible_E[~bounds].size + tree.feasible_e[~bounds].size + 2 * bounds.sum())
-    ints = tree.node_left.size + tree.node_right.size + bounds.sum()
-    if tree.n_lattices:
-        ints += sum(getattr(tree, name).size for name in ("lattice_first", "lattice_law", "term_first", "term_mask"))
-    assert tree.table_bytes() == 8 * reals + 4 * ints
-    assert tree.table_bytes(real_size=4) == 4 * reals + 4 * ints
+    ints = 4 * (tree.node_left.size + tree.node_right.size + bounds.sum())
+    if tree.n_lattices:               # int32 offsets; laws and masks in the narrowest of 1, 2, 4 bytes
+        law_bytes = 1 if tree.n_laws <= 256 else 2 if tree.n_laws <= 65536 else 4
+        pieces = np.diff(tree.lattice_first).max()
+        mask_bytes = 1 if pieces <= 8 else 2 if pieces <= 16 else 4
+        ints += (4 * (tree.lattice_first.size + tree.term_first.size) + law_bytes * tree.lattice_law.size
+                 + mask_bytes * tree.term_mask.size)
+    assert tree.table_bytes() == 8 * reals + ints
+    assert tree.table_bytes(real_size=4) == 4 * reals + ints
     n = tree.n_theta
     assert tree.worst_case_multiply_adds() == (walk_rows(tree, tree.root) * n + (~bounds).sum() * n
                                                + bounds.sum())
