@@ -164,7 +164,8 @@ class Tree:
     ``j = lattice_first[b] .. lattice_first[b + 1] - 1``. There input k is the lattice (max-min) form of
     its pieces: ``u0[k] = max over terms t of min over the laws i in t of law i's u0[k]``, the terms of
     (b, k) being the bit masks ``term_mask[term_first[b nu + k] .. term_first[b nu + k + 1] - 1]`` over
-    the leaf's laws (bit i: its i-th law). Trees of at most ``_EXACT_PARTITION`` regions have none.
+    the leaf's laws (bit i: its i-th law). By default trees of at most ``_EXACT_PARTITION`` regions
+    have none.
 
     Attributes
     ----------
@@ -421,7 +422,7 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         Called about once a second with a dict (nodes, elapsed); True prints a line to stderr.
     lattice_laws : int, optional
         A cell where the law takes at most this many pieces (and at least 2) becomes a lattice leaf
-        (module docstring, Scale); at most ``LATTICE_BITS``. Default: none in partitions of at most
+        (module docstring, step 6); at most ``LATTICE_BITS``. Default: none in partitions of at most
         ``_EXACT_PARTITION`` regions (every leaf one law), ``_LATTICE_LAWS`` beyond.
 
     Returns

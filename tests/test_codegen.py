@@ -424,6 +424,15 @@ def test_compile_is_deterministic_and_reproduces_generated(tmp_path, cartpole):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(EXAMPLES)     # no temporary folders left
 
 
+def test_spec_lattice_laws_reaches_the_tree(tmp_path, two_inputs_lattice):
+    # codegen.lattice_laws in the spec: the compiled tree is the one built with it (float C included)
+    spec = spec_from_dict({**TWO_INPUTS, "codegen": {"lattice_laws": 8, "real": "float"}})
+    m = read_manifest(empc.compile(spec, tmp_path))
+    tree = two_inputs_lattice.tree
+    assert (m["lattice_leaves"], m["nodes"], m["table_bytes"]) == (tree.n_lattices, tree.n_nodes,
+                                                                   tree.table_bytes(real_size=4))
+
+
 def test_targets_and_real(tmp_path, limited):
     spec = limited.spec
     folder = empc.compile(spec, tmp_path, targets=("python",))
