@@ -30,11 +30,11 @@ from .errors import BudgetError, EmpcError, InfeasibleError
 from .output import MANIFEST, OutputError, check_output_dir, check_replaceable, clean_stale, write_folder
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "codegen_templates"
+TARGETS = ("python", "c")
+REALS = ("double", "float")
 
 #: The C99 type of a lattice table entry of each byte size (``tree.lattice_bytes``).
 _UINT_LEAST = {1: "uint_least8_t", 2: "uint_least16_t", 4: "uint_least32_t"}
-TARGETS = ("python", "c")
-REALS = ("double", "float")
 
 #: Status codes of ``evaluate`` / ``<name>_evaluate`` (DESIGN.md).
 STATUS_OK, STATUS_OUTSIDE, STATUS_INVALID = 0, 1, 2

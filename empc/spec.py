@@ -19,8 +19,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import SpecError
-from .tree import LATTICE_BITS
 from .model import CARTPOLE_DEFAULTS, CARTPOLE_INPUTS, CARTPOLE_STATES
+from .tree import LATTICE_BITS
 
 
 @dataclass(frozen=True)
