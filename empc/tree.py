@@ -50,8 +50,8 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    1999; used under a truncated tree by Bayat, Johansen and Jalali 2012). The form is checked at every
    vertex of every part and the cell is split as before where it fails (a part Qhull could not clip;
    a discontinuous law). A leaf costs its laws' rows instead of a subtree: on POP mpQP1 and cart-pole
-   partitions of 331-1047 regions, 9-15x fewer nodes, 2-7x fewer table bytes and half the build time
-   for 8 laws per leaf, at about the same worst-case multiply-adds.
+   partitions of 331-1047 regions, 9-15x fewer nodes, 4-10x fewer table bytes and 2-2.6x less build
+   time for 8 laws per leaf, at about the same worst-case multiply-adds and the same inputs.
 
 Scale. The exact parts cost a Qhull call for every part a node's hyperplane cuts, and on large
 partitions most nodes cut many (cart-pole: 3 nodes per region at 99 regions, 18 at 331, 43 at 579; the
