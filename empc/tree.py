@@ -74,8 +74,8 @@ Smaller partitions (the shipped controllers) are built exactly throughout, with 
 gives the smallest depth in seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals (a
 deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs are
 solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The table-size
-budget is checked before building (against the smallest tree possible, n_laws - 1 nodes) and at every
-node.
+budget is checked before building (against the smallest tree possible: n_laws - 1 nodes, or
+n_laws / lattice_laws - 1 with lattice leaves) and at every node.
 """
 
 from __future__ import annotations
@@ -467,13 +467,14 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         size = _table_bytes(n_nodes, n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size, lattices)
         if max_table_bytes is not None and size > max_table_bytes:
             raise BudgetError(f"tree would need {size} bytes > max_table_bytes = {max_table_bytes}; "
-                              f"shrink the parameter box or raise codegen.max_table_bytes")
+                              f"shrink the parameter box, raise codegen.max_table_bytes or set "
+                              f"codegen.lattice_laws (laws per lattice leaf, up to {LATTICE_BITS}) for smaller tables")
 
     if lattice_laws is None:
         lattice_laws = _LATTICE_LAWS if len(regions) > _EXACT_PARTITION else 1
     if not 1 <= lattice_laws <= LATTICE_BITS:
         raise ValueError(f"build_tree: lattice_laws must be 1 .. {LATTICE_BITS}, got {lattice_laws}")
-    budget(n_laws - 1)
+    budget(-(-n_laws // lattice_laws) - 1)    # the fewest nodes: leaves of one law, or of lattice_laws laws
     nodes = _Nodes(n, n_laws, nu)
     laws_t = np.concatenate([F[first] * s, (F[first] @ c + g[first])[:, :, None]], axis=2)   # on [t, 1]
     root = -1 if n_laws == 1 else _Builder(regions, labels, budget, c, s, laws_t, lattice_laws).build(nodes)

@@ -19,8 +19,9 @@ from empc.tree import Tree, build_tree
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 SAMPLES = 10_000
 LAW = 1e-9              # agreement of two evaluations of one law, relative to max(1, |u|)
-BUDGET_MESSAGE = (r"tree would need \d+ bytes > max_table_bytes = {}; shrink the parameter box or raise "
-                  r"codegen.max_table_bytes")
+BUDGET_MESSAGE = (r"tree would need \d+ bytes > max_table_bytes = {}; shrink the parameter box, raise "
+                  r"codegen.max_table_bytes or set codegen.lattice_laws \(laws per lattice leaf, up to 32\) for "
+                  r"smaller tables")
 
 
 def random_mpqp(seed, n_z, n_theta, m):
@@ -501,6 +502,17 @@ def test_budget_is_exact(random_case):
     build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=floats, real_size=4)
     with pytest.raises(BudgetError, match=BUDGET_MESSAGE.format(floats - 1)):
         build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=floats - 1, real_size=4)
+
+
+def test_budget_is_exact_with_lattice_leaves(lattice_case):
+    # the lattice tables count (their narrow types included): the tree's own size passes, one byte less
+    # fails; pop_mpqp1_013-like trees have fewer nodes than laws, which the check before building allows
+    c = lattice_case
+    size = c.tree.table_bytes()
+    again = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=size, **c.options)
+    assert (again.n_nodes, again.n_lattices) == (c.tree.n_nodes, c.tree.n_lattices)
+    with pytest.raises(BudgetError, match=BUDGET_MESSAGE.format(size - 1)):
+        build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=size - 1, **c.options)
 
 
 def test_budget_below_the_smallest_tree_fails_before_building(random_case, monkeypatch):
