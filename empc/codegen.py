@@ -436,6 +436,7 @@ def _c_tables(tree, kf, real) -> dict:
     def ints(values):
         return [", ".join(str(int(v)) for v in values)] if len(values) else ["0"]
 
+    law_bytes, mask_bytes = lattice_bytes(tree.n_laws, tree.most_pieces)
     node_a = np.asarray(tree.node_a, float).reshape(tree.n_nodes, tree.n_theta)
     law_F = np.asarray(tree.law_F, float).reshape(tree.n_laws * tree.nu, tree.n_theta)
     return {
@@ -449,8 +450,8 @@ def _c_tables(tree, kf, real) -> dict:
         "lattice_law": ints(tree.lattice_law),
         "term_first": ints(tree.term_first),
         "term_mask": [", ".join(f"{int(v)}U" for v in tree.term_mask)],
-        "law_index_type": _UINT_LEAST[lattice_bytes(tree.n_laws, tree.most_pieces)[0]],
-        "mask_type": _UINT_LEAST[lattice_bytes(tree.n_laws, tree.most_pieces)[1]],
+        "law_index_type": _UINT_LEAST[law_bytes],
+        "mask_type": _UINT_LEAST[mask_bytes],
         "law_F": rows(law_F),
         "law_g": rows(tree.law_g),
         "bound_index": ints(_bounds(tree)[0]),
