@@ -1,6 +1,9 @@
 """empc.mpqp: the MPQP form, and the enumerator against exhaustive enumeration and the online QP."""
 
+import collections
 import itertools
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +16,8 @@ from empc.blas import one_blas_thread
 from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import polytope, solver
 from empc.verify import sample_partition
+
+POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
 
 
 def random_mpqp(n_z, m, n_theta, seed, partly_feasible=False):
@@ -182,7 +187,7 @@ def box_qp_in_2d(extra_A=(), extra_b=(), extra_B=(), duplicate=False):
 
 
 @pytest.mark.parametrize("case", ["duplicated rows", "weakly redundant at a vertex", "three through a point",
-                                  "parallel in z"])
+                                  "parallel in z", "weakly active everywhere"])
 def test_degenerate_problems_have_no_holes(case):
     if case == "duplicated rows":
         problem = box_qp_in_2d(duplicate=True)
@@ -191,9 +196,13 @@ def test_degenerate_problems_have_no_holes(case):
     elif case == "three through a point":
         # z1 + z2 <= 1 and z1 - z2 <= 1 meet z1 <= 1 at (1, 0): more active rows than variables there
         problem = box_qp_in_2d(extra_A=[[1.0, 1.0], [1.0, -1.0]], extra_b=[1.0, 1.0], extra_B=[[0, 0], [0, 0]])
-    else:
+    elif case == "parallel in z":
         # a parameter-dependent row parallel to z1 <= 1: LICQ fails where both are active (theta2 = 0)
         problem = box_qp_in_2d(extra_A=[[2.0, 0.0]], extra_b=[2.0], extra_B=[[0.0, 1.0]])
+    else:
+        # z1 - z2 <= theta1 - theta2 passes through the unconstrained optimum z = theta for every theta:
+        # active with a multiplier identically 0 wherever the box is not
+        problem = box_qp_in_2d(extra_A=[[1.0, -1.0]], extra_b=[0.0], extra_B=[[1.0, -1.0]])
     partition = solve_mpqp(problem)
     assert_matches_online(partition)
     assert partition.stats["unresolved_pieces"] == 0
@@ -250,6 +259,59 @@ def test_compiled_and_python_lps_give_the_same_partition(problem, monkeypatch):
         np.testing.assert_allclose(a.K, b.K, atol=1e-9)
         assert neighbours(compiled, a) == neighbours(python, b)
     assert_matches_online(compiled)
+
+
+def pop_problem(index):
+    p = json.loads(POP_FILE.read_text())["problems"][index]
+    return MPQP(H=p["H"], f=p["f"], F=p["F"], A=p["A"], b=p["b"], B=p["B"], lb=p["lb"], ub=p["ub"])
+
+
+REGION_CASES = {
+    "n=3": random_mpqp(4, 14, 3, seed=8),
+    "n=7": random_mpqp(3, 16, 7, seed=10),
+    "partly feasible": random_mpqp(4, 12, 3, seed=3, partly_feasible=True),
+    "duplicated rows": box_qp_in_2d(duplicate=True),
+    "three through a point": box_qp_in_2d(extra_A=[[1.0, 1.0], [1.0, -1.0]], extra_b=[1.0, 1.0],
+                                          extra_B=[[0, 0], [0, 0]]),
+    "zero multiplier": box_qp_in_2d(extra_A=[[1.0, -1.0]], extra_b=[0.0], extra_B=[[1.0, -1.0]]),
+    "pop_mpqp1_021": pop_problem(20),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REGION_CASES))
+def test_compiled_region_is_the_python_region(case):
+    """critical_region in C against the enumerator's Python for the same active sets: every region of
+    the partition, and random sets of up to n_z constraints (mostly dependent, empty or
+    lower-dimensional; with z1 - z2 <= theta1 - theta2, through the unconstrained optimum, a multiplier
+    identically 0: "zero multiplier"). The same outcome each time, and for a region the
+    same facets with the same tags, multipliers, law and Chebyshev radius; the C leaves some balls
+    and rows to the Python (pop_mpqp1_021: 8 and 1 of 679 regions), which is exercised here too."""
+    enumerator = solver._Enumerator(REGION_CASES[case], 100_000, None)
+    assert enumerator.kernel is not None
+    enumerator.run()
+    rng = np.random.default_rng(0)
+    nv, m = enumerator.M.shape[1], enumerator.m
+    keys = [r.active for r in enumerator.regions]
+    keys += [tuple(sorted(rng.choice(m, rng.integers(1, nv + 1), replace=False).tolist())) for _ in range(300)]
+    outcomes = collections.Counter()
+    for key in keys:
+        compiled, python = enumerator._compiled_region(key), enumerator._region(key)
+        outcomes[type(python).__name__] += 1
+        if not isinstance(python, solver._Candidate):
+            assert compiled == python, key              # both None, or the same weakly active row
+            continue
+        assert compiled.tags == python.tags, key
+        np.testing.assert_allclose(np.column_stack([compiled.G, compiled.g]),
+                                   np.column_stack([python.G, python.g]), atol=1e-9)
+        np.testing.assert_allclose(compiled.lam, python.lam, atol=1e-9)
+        np.testing.assert_allclose(np.column_stack([compiled.Kz, compiled.kz]),
+                                   np.column_stack([python.Kz, python.kz]), atol=1e-9)
+        Q, R = compiled.QR
+        np.testing.assert_allclose(Q @ R, enumerator.M[list(key)].T, atol=1e-12)
+        assert compiled.radius == pytest.approx(python.radius, abs=1e-7)
+        assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-8
+    assert outcomes["_Candidate"] > len(enumerator.regions) and outcomes["NoneType"] > 0
+    assert (outcomes["int"] > 0) == (case == "zero multiplier")
 
 
 def test_one_blas_thread_limits_and_restores_blas():

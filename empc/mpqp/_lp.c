@@ -213,6 +213,297 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
     return n_rows;
 }
 
+/* ---------------------------------------------------------------------------------------------
+ * One critical region (empc.mpqp.solver, _Enumerator.region with its _rows, normalise, group_parallel,
+ * chebyshev and minimal_form, in one call; the Python there is the reference and the fallback).
+ * In the least-distance form min 1/2 |v|^2 s.t. M v <= d + D t, for the active set key (A):
+ * M_A' = Q R (Gram-Schmidt, twice), lambda(t) = -R^{-1} R^{-T} (d_A + D_A t), v(t) = Q R^{-T} (d_A + D_A t);
+ * the region {lambda >= 0, M_N v(t) <= d_N + D_N t, |t| <= 1} (Bemporad et al. 2002, Thm. 2) in minimal
+ * form, with its Chebyshev ball; z(t) = L^{-T} v(t) - H^{-1}(f + F t). */
+
+#define REGION_OK 0              /* region in out: its facets keep[r] = 1 among the reps */
+#define REGION_REJECTED 1        /* dependent, empty or lower-dimensional */
+#define REGION_WEAK 2            /* an identically zero multiplier: out->weak, the caller drops it */
+#define REGION_BALL 3            /* the Chebyshev LP not decided here: the caller finishes from the reps */
+#define REGION_ROW 4             /* a minimal-form row not decided here: the caller finishes from the ball */
+
+enum { KIND_DUAL, KIND_PRIMAL, KIND_BOX };
+
+typedef struct {
+    int m, nv, n;                              /* constraints, v's size, parameters */
+    const double *M, *dD, *L, *HinvF, *Hinvf;   /* M (m x nv), [d D] (m x (n+1)), H = L L' (nv x nv) */
+    const unsigned char *usable;                /* constraints that are not vacuous */
+    double zero_row, rank, redundancy, same_hyperplane, min_radius, feasibility;
+} Problem;
+
+typedef struct {
+    int k, reps, weak, lps;
+    double radius;
+    double *Q, *R, *lam, *Kz, *kz;      /* Q (k columns of nv), R (k x k), lambda (k x (n+1)), law */
+    double *G, *g, *center, *bound;     /* reps (rows of the region, one per hyperplane), in g order */
+    int *start, *kind, *index;          /* reps' tags: rows start[r] .. start[r+1]-1 of kind, index */
+    unsigned char *keep;                /* facets among the reps */
+    double *work;                       /* region_work(m, nv, n) doubles */
+    int *iwork;                         /* 4 (m + 2n) ints */
+} Region;
+
+static double dot(int n, const double *a, const double *b)
+{
+    double s = 0.0;
+    for (int l = 0; l < n; l++) s += a[l] * b[l];
+    return s;
+}
+
+typedef struct {
+    double g;
+    int row;
+} Offset;
+
+static int by_offset(const void *a, const void *b)      /* ascending g, then row: a stable order */
+{
+    const Offset *x = a, *y = b;
+    if (x->g != y->g) return x->g < y->g ? -1 : 1;
+    return x->row - y->row;
+}
+
+/* The largest nv and n + 1 critical_region takes. */
+const int max_n = MAX_N;
+
+/* The doubles critical_region's work array holds (see its layout there). */
+int region_work(int m, int nv, int n)
+{
+    int P = m + 2 * n, n1 = n + 1;
+    return 2 * MAX_N * MAX_N + 2 * nv * n1 + P * n + P + (P + 1) * n1 + (P + 1) + n1 + (P + 1) + P + (P + n);
+}
+
+int critical_region(const Problem *pb, const int *key, int k, Region *out)
+{
+    const int m = pb->m, nv = pb->nv, n = pb->n, n1 = n + 1;
+    if (k > nv || nv > MAX_N || n1 > MAX_N) return REGION_REJECTED;
+    out->k = k;
+    out->lps = 0;
+    double *Rs = out->work, *Y = Rs + MAX_N * MAX_N, *V = Y + MAX_N * MAX_N, *X = V + nv * n1;
+    double *rowsG = X + nv * n1, *rowsg = rowsG + (size_t)(m + 2 * n) * n;
+    double *A = rowsg + m + 2 * n, *b = A + (size_t)(m + 2 * n + 1) * n1;
+    double *x = b + m + 2 * n + 1, *y = x + n1, *slack = y + m + 2 * n + 1, *mwork = slack + m + 2 * n;
+    int *kind = out->iwork, *index = kind + m + 2 * n, *rows = index + m + 2 * n, *grp = rows + m + 2 * n;
+    /* QR of M_A', and the rank test on R's diagonal */
+    double dmin = INFINITY, dmax = 0.0;
+    for (int j = 0; j < k; j++) {
+        if (!append(nv, j, pb->M + (size_t)key[j] * nv, out->Q, Rs)) return REGION_REJECTED;
+        double r = Rs[j * MAX_N + j];
+        dmin = r < dmin ? r : dmin;
+        dmax = r > dmax ? r : dmax;
+    }
+    if (k && dmin <= pb->rank * (dmax > 1.0 ? dmax : 1.0)) return REGION_REJECTED;
+    /* R' Y = [d D]_A, R X = Y, lambda = -X, V = Q Y */
+    for (int j = 0; j < k; j++)
+        for (int c = 0; c < n1; c++) {
+            double s = pb->dD[(size_t)key[j] * n1 + c];
+            for (int i = 0; i < j; i++) s -= Rs[i * MAX_N + j] * Y[i * n1 + c];
+            Y[j * n1 + c] = s / Rs[j * MAX_N + j];
+        }
+    for (int j = k - 1; j >= 0; j--)
+        for (int c = 0; c < n1; c++) {
+            double s = Y[j * n1 + c];
+            for (int i = j + 1; i < k; i++) s += Rs[j * MAX_N + i] * out->lam[i * n1 + c];
+            out->lam[j * n1 + c] = -s / Rs[j * MAX_N + j];
+        }
+    out->weak = -1;
+    for (int j = 0; j < k; j++) {
+        double largest = 0.0;
+        for (int c = 0; c < n1; c++) largest = fmax(largest, fabs(out->lam[j * n1 + c]));
+        if (largest <= pb->zero_row) {
+            out->weak = key[j];
+            return REGION_WEAK;
+        }
+    }
+    for (int i = 0; i < k; i++)
+        for (int j = 0; j < k; j++) out->R[i * k + j] = j < i ? 0.0 : Rs[i * MAX_N + j];
+    for (int l = 0; l < nv; l++)
+        for (int c = 0; c < n1; c++) {
+            double s = 0.0;
+            for (int j = 0; j < k; j++) s += out->Q[(size_t)j * nv + l] * Y[j * n1 + c];
+            V[l * n1 + c] = s;
+        }
+    /* the law: L' X = V, Kz = X[:, 1:] - H^{-1} F, kz = X[:, 0] - H^{-1} f */
+    for (int l = nv - 1; l >= 0; l--)
+        for (int c = 0; c < n1; c++) {
+            double s = V[l * n1 + c];
+            for (int r = l + 1; r < nv; r++) s -= pb->L[(size_t)r * nv + l] * X[r * n1 + c];
+            X[l * n1 + c] = s / pb->L[(size_t)l * nv + l];
+        }
+    for (int l = 0; l < nv; l++) {
+        out->kz[l] = X[l * n1] - pb->Hinvf[l];
+        for (int c = 0; c < n; c++) out->Kz[(size_t)l * n + c] = X[l * n1 + c + 1] - pb->HinvF[(size_t)l * n + c];
+    }
+    /* the region's rows: lambda >= 0, then the inactive constraints, then the box; normalised, with
+     * constant rows dropped (or the region empty) and rows the box implies dropped */
+    int p = 0;
+    unsigned char *inactive = out->keep;
+    memcpy(inactive, pb->usable, (size_t)m);
+    for (int j = 0; j < k; j++) inactive[key[j]] = 0;
+    for (int r = 0; r < k + m + 2 * n; r++) {
+        double *Gr = rowsG + (size_t)p * n, gr;
+        int kd, ix;
+        if (r < k) {
+            kd = KIND_DUAL, ix = key[r];
+            for (int c = 0; c < n; c++) Gr[c] = -out->lam[r * n1 + c + 1];
+            gr = out->lam[r * n1];
+        } else if (r < k + m) {
+            int i = r - k;
+            if (!inactive[i]) continue;
+            const double *Mi = pb->M + (size_t)i * nv, *dDi = pb->dD + (size_t)i * n1;
+            kd = KIND_PRIMAL, ix = i;
+            gr = dDi[0];
+            for (int l = 0; l < nv; l++) gr -= Mi[l] * V[l * n1];
+            for (int c = 0; c < n; c++) {
+                double s = 0.0;
+                for (int l = 0; l < nv; l++) s += Mi[l] * V[l * n1 + c + 1];
+                Gr[c] = s - dDi[c + 1];
+            }
+        } else {
+            int i = r - k - m;
+            kd = KIND_BOX, ix = i < n ? i : -1 - (i - n);
+            for (int c = 0; c < n; c++) Gr[c] = 0.0;
+            Gr[i < n ? i : i - n] = i < n ? 1.0 : -1.0;
+            gr = 1.0;
+        }
+        double norm = sqrt(dot(n, Gr, Gr));
+        if (norm <= pb->zero_row) {
+            if (gr < -pb->redundancy) return REGION_REJECTED;
+            continue;
+        }
+        double l1 = 0.0;
+        for (int c = 0; c < n; c++) {
+            Gr[c] /= norm;
+            l1 += fabs(Gr[c]);
+        }
+        gr /= norm;
+        if (kd != KIND_BOX && l1 <= gr - pb->redundancy) continue;
+        rowsg[p] = gr, kind[p] = kd, index[p] = ix;
+        p++;
+    }
+    /* one row per hyperplane (group_parallel): in order of offset, each row not yet taken takes the
+     * rows of its normal; those at its offset share its facet (their tags merge), the others are
+     * implied. Without two such rows, the rows stay in their order, as there. */
+    Offset *order = (Offset *)A;
+    int *rep = rows;
+    for (int r = 0; r < p; r++) order[r].g = rowsg[r], order[r].row = r;
+    qsort(order, (size_t)p, sizeof(Offset), by_offset);
+    for (int r = 0; r < p; r++) grp[r] = -1;
+    int reps = 0, members = 0;
+    for (int o = 0; o < p; o++) {
+        int i = order[o].row;
+        if (grp[i] >= 0) continue;
+        const double *Gi = rowsG + (size_t)i * n;
+        for (int j = 0; j < p; j++) {
+            if (grp[j] >= 0) continue;
+            const double *Gj = rowsG + (size_t)j * n;
+            int close = 1;
+            for (int c = 0; c < n && close; c++) close = fabs(Gi[c] - Gj[c]) <= pb->same_hyperplane;
+            if (close) grp[j] = reps;
+        }
+        rep[reps++] = i;
+    }
+    if (reps == p)
+        for (int r = 0; r < p; r++) rep[r] = r, grp[r] = r;
+    for (int q = 0; q < reps; q++) {
+        int i = rep[q];
+        memcpy(out->G + (size_t)q * n, rowsG + (size_t)i * n, (size_t)n * sizeof(double));
+        out->g[q] = rowsg[i];
+        out->start[q] = members;
+        for (int j = 0; j < p; j++)
+            if (grp[j] == q && rowsg[j] - rowsg[i] <= pb->same_hyperplane) {
+                out->kind[members] = kind[j];
+                out->index[members++] = index[j];
+            }
+    }
+    out->start[reps] = members;
+    out->reps = reps;
+    const double *G = out->G, *g = out->g;
+    /* the Chebyshev ball: max r s.t. G t + |G_i| r <= g, r <= 1, from t = 0 and the least slack */
+    memset(x, 0, (size_t)n1 * sizeof(double));
+    x[n] = 1.0;
+    for (int r = 0; r < reps; r++) {
+        double *Ar = A + (size_t)r * n1, w = sqrt(dot(n, G + (size_t)r * n, G + (size_t)r * n));
+        memcpy(Ar, G + (size_t)r * n, (size_t)n * sizeof(double));
+        Ar[n] = w;
+        b[r] = g[r];
+        x[n] = fmin(x[n], g[r] / w);
+    }
+    double *top = A + (size_t)reps * n1;
+    memset(top, 0, (size_t)n1 * sizeof(double));
+    top[n] = 1.0;
+    b[reps] = 1.0;
+    out->lps++;
+    int status = lp_max(reps + 1, n1, A, b, top, x, y, 50 * (reps + 1 + n1), INFINITY);
+    for (int r = 0; r <= reps && status == LP_OPTIMAL; r++)
+        if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-8) status = LP_DEPENDENT;
+    if (status != LP_OPTIMAL) return REGION_BALL;
+    out->radius = x[n];
+    memcpy(out->center, x, (size_t)n * sizeof(double));
+    if (x[n] < 1e3 * pb->min_radius) {
+        /* the multipliers' bound on r (see _proves_bound): rejected if it is below MIN_RADIUS / 2 */
+        double yb = 0.0, residual = 0.0;
+        for (int r = 0; r <= reps; r++) yb += y[r] * b[r];
+        for (int c = 0; c < n1; c++) {
+            double s = -top[c];
+            for (int r = 0; r <= reps; r++) s += y[r] * A[(size_t)r * n1 + c];
+            residual += fabs(s);
+        }
+        return residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * pb->min_radius ? REGION_REJECTED : REGION_BALL;
+    }
+    /* minimal form: rays from the centre along each normal; the first row a ray meets alone is a facet */
+    for (int r = 0; r < reps; r++) {
+        slack[r] = g[r] - dot(n, G + (size_t)r * n, x);
+        out->keep[r] = 0;
+        out->bound[r] = g[r];
+    }
+    for (int i = 0; i < reps; i++) {
+        const double *Gi = G + (size_t)i * n;
+        double first = INFINITY, second = INFINITY;
+        int hit = 0;
+        for (int j = 0; j < reps; j++) {
+            double gram = dot(n, G + (size_t)j * n, Gi);
+            if (gram <= 1e-12) continue;
+            double h = slack[j] / gram;
+            if (h < first) {
+                second = first, first = h, hit = j;
+            } else if (h < second) {
+                second = h;
+            }
+        }
+        if (isfinite(first) && (reps == 1 || second - first > 1e-9 * (1.0 + fabs(first)))) out->keep[hit] = 1;
+    }
+    /* the rest: implied by the box and the most aligned row (see _implied_in_box), else an LP each */
+    unsigned char *implied = (unsigned char *)y;
+    int undecided = 0;
+    for (int i = 0; i < reps; i++) {
+        if (out->keep[i]) continue;
+        const double *Gi = G + (size_t)i * n;
+        double best = -INFINITY;
+        int j = -1;
+        for (int l = 0; l < reps; l++) {
+            double gram = l == i ? -INFINITY : dot(n, G + (size_t)l * n, Gi);
+            if (gram > best) best = gram, j = l;
+        }
+        double mu = fmax(best, 0.0), bound = 0.0;
+        if (j >= 0) {
+            bound = mu * g[j];
+            for (int c = 0; c < n; c++) bound += fabs(Gi[c] - mu * G[(size_t)j * n + c]);
+        }
+        implied[undecided] = j >= 0 && bound <= g[i] - 1e3 * pb->redundancy;
+        rows[undecided++] = i;
+    }
+    for (int r = 0; r < reps; r++) out->keep[r] = 1;
+    int lps = 0;
+    int stop = minimal_rows(reps, n, G, g, out->center, rows, implied, undecided, 0, out->bound, out->keep,
+                            pb->redundancy, pb->feasibility, &lps, mwork);
+    out->lps += lps;
+    return stop < undecided ? REGION_ROW : REGION_OK;
+}
+
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_lp", NULL, -1, NULL, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__lp(void)

@@ -1,5 +1,6 @@
-"""The compiled LPs of the enumerator (``_lp.c``), called through ctypes: the minimal form's LP loop and
-single LPs from a feasible point (Chebyshev balls).
+"""The enumerator's compiled kernel (``_lp.c``), called through ctypes: a critical region in one call
+(:class:`RegionKernel`), the minimal form's LP loop and single LPs from a feasible point (Chebyshev
+balls).
 
 ``_lp`` is an optional extension module, built by ``pip install`` where a C compiler is available;
 without it :data:`KERNEL` is None and :mod:`empc.mpqp.polytope` solves these LPs one by one with DAQP
@@ -31,6 +32,13 @@ class Kernel:
         self._lp_max = lib.lp_max
         self._lp_max.restype = _INT
         self._lp_max.argtypes = [_INT, _INT] + [_POINTER] * 5 + [_INT, _DOUBLE]
+        self.critical_region = lib.critical_region
+        self.critical_region.restype = _INT
+        self.critical_region.argtypes = [_POINTER, _POINTER, _INT, _POINTER]
+        self.region_work = lib.region_work
+        self.region_work.restype = _INT
+        self.region_work.argtypes = [_INT, _INT, _INT]
+        self.max_n = ctypes.c_int.in_dll(lib, "max_n").value
 
     def minimal_rows(self, G, g, center, rows, implied, start, bound, keep):
         """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c): updates
@@ -52,6 +60,58 @@ class Kernel:
         status = self._lp_max(m, n, A.ctypes.data, b.ctypes.data, c.ctypes.data, x.ctypes.data, y.ctypes.data,
                               50 * (m + n), np.inf)
         return status, y
+
+
+#: critical_region's statuses: the region (facets among the reps), none (dependent, empty or
+#: lower-dimensional), an identically zero multiplier to drop, and two the caller finishes in Python: the
+#: Chebyshev ball (from the reps) or a row of the minimal form (from the ball).
+REGION_OK, REGION_REJECTED, REGION_WEAK, REGION_BALL, REGION_ROW = range(5)
+class _Problem(ctypes.Structure):
+    _fields_ = [("m", _INT), ("nv", _INT), ("n", _INT)] + [(name, _POINTER) for name in
+                                                          ("M", "dD", "L", "HinvF", "Hinvf", "usable")] + \
+               [(name, _DOUBLE) for name in ("zero_row", "rank", "redundancy", "same_hyperplane", "min_radius",
+                                             "feasibility")]
+
+
+class _Region(ctypes.Structure):
+    _fields_ = [(name, _INT) for name in ("k", "reps", "weak", "lps")] + [("radius", _DOUBLE)] + \
+               [(name, _POINTER) for name in ("Q", "R", "lam", "Kz", "kz", "G", "g", "center", "bound", "start",
+                                              "kind", "index", "keep", "work", "iwork")]
+
+
+class RegionKernel:
+    """critical_region of _lp.c for one least-distance mpQP (min 1/2 |v|^2 s.t. M v <= d + D t,
+    z = L^{-T} v - H^{-1}(f + F t)): the arrays it reads, and the buffers it writes, made once."""
+
+    def __init__(self, kernel, M, dD, usable, L, Hinv_F, Hinv_f):
+        """Needs nv and n + 1 at most ``kernel.max_n``."""
+        m, nv = M.shape
+        n = dD.shape[1] - 1
+        P = m + 2 * n
+        self._call = kernel.critical_region
+        self._data = [np.ascontiguousarray(a, dtype=float) for a in (M, dD, L, Hinv_F, Hinv_f)]
+        self._data.append(np.ascontiguousarray(usable, dtype=np.uint8))
+        self.problem = _Problem(m, nv, n, *(a.ctypes.data for a in self._data), tol.ZERO_ROW, tol.RANK,
+                                tol.REDUNDANCY, tol.SAME_HYPERPLANE, tol.MIN_RADIUS, tol.LP)
+        self.Q, self.R, self.lam = np.empty(nv * nv), np.empty(nv * nv), np.empty(nv * (n + 1))
+        self.Kz, self.kz, self.G, self.g = np.empty((nv, n)), np.empty(nv), np.empty((P, n)), np.empty(P)
+        self.center, self.bound = np.empty(n), np.empty(P)
+        self.start, self.kind, self.index = np.empty(P + 1, np.intc), np.empty(P, np.intc), np.empty(P, np.intc)
+        self.keep = np.empty(P, np.uint8)
+        self._work, self._iwork = np.empty(kernel.region_work(m, nv, n)), np.empty(4 * P, np.intc)
+        self.out = _Region(0, 0, 0, 0, 0.0, *(a.ctypes.data for a in (
+            self.Q, self.R, self.lam, self.Kz, self.kz, self.G, self.g, self.center, self.bound, self.start,
+            self.kind, self.index, self.keep, self._work, self._iwork)))
+        self._key = np.empty(m, np.intc)
+        self._pointers = ctypes.addressof(self.problem), self._key.ctypes.data, ctypes.addressof(self.out)
+        self.nv, self.n = nv, n
+
+    def __call__(self, key):
+        """critical_region for the sorted active set ``key``: its status; the results are in this
+        object's arrays (valid until the next call) and ``out``."""
+        self._key[:len(key)] = key
+        problem, key_pointer, out = self._pointers
+        return self._call(problem, key_pointer, len(key), out)
 
 
 def _load():

@@ -36,6 +36,8 @@ from scipy.linalg import cho_factor, cho_solve, lapack, solve_triangular
 from .. import tolerances as tol
 from ..blas import one_blas_thread
 from ..errors import BudgetError, InfeasibleError
+from . import polytope
+from .kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, RegionKernel
 from .partition import Partition, Region
 from .polytope import (SAME_CLOSE, LPCounter, chebyshev, group_parallel, minimal_form, normalise,
                        same_hyperplane)
@@ -77,6 +79,9 @@ class _Enumerator:
         self.fallbacks = 0
         self.unresolved = 0
         self._least_distance_form(problem)
+        kernel = polytope.KERNEL           # the compiled region, where built (its sizes bounded)
+        self.kernel = None if kernel is None or max(self.M.shape[1], self.n + 1) > kernel.max_n else \
+            RegionKernel(kernel, self.M, self.dD, self.usable, self.L, self.Hinv_F, self.Hinv_f)
         self.found: dict[tuple, int] = {}
         self.rejected: set[tuple] = set()
         self.candidates: dict[tuple, _Candidate] = {}   # regions computed, not yet found
@@ -124,21 +129,30 @@ class _Enumerator:
         """The critical region of a (sorted tuple) active set, or None if dependent or not
         full-dimensional. Active rows whose multiplier is identically 0 are dropped first (the law and
         the region are the same without them), so each region has one canonical active set."""
+        compute = self._region if self.kernel is None else self._compiled_region
         while True:
             key = tuple(active)
             if key in self.rejected:
                 return None
-            rows = self._rows(key)
-            if rows is None:
+            result = compute(key)
+            if result is None:
                 self.rejected.add(key)
                 return None
-            G, g, kinds, index, lam, QR, Kz, kz, weak = rows
-            if weak is None:
-                break
-            active = [i for i in key if i != weak]
+            if isinstance(result, _Candidate):
+                return result
+            active = [i for i in key if i != result]      # weakly active everywhere: dropped
+
+    def _region(self, key):
+        """The region of ``key`` (a _Candidate), None, or the constraint of an identically zero
+        multiplier."""
+        rows = self._rows(key)
+        if rows is None:
+            return None
+        G, g, kinds, index, lam, QR, Kz, kz, weak = rows
+        if weak is not None:
+            return weak
         normal = normalise(G, g)
         if normal is None:
-            self.rejected.add(key)
             return None
         G, g, kept = normal
         kinds, index = kinds[kept], index[kept]
@@ -150,12 +164,40 @@ class _Enumerator:
         G, g = G[reps], g[reps]
         center, radius = chebyshev(self.lp, G, g)
         if center is None or radius < tol.MIN_RADIUS:
-            self.rejected.add(key)
             return None
         facets = minimal_form(self.lp, G, g, center, in_box=True)
         kinds, index = kinds.tolist(), index.tolist()
         tags = [tuple((kinds[r], index[r]) for r in groups[f][1]) for f in facets]
         return _Candidate(key, G[facets], g[facets], tags, lam, QR, Kz, kz, center, radius)
+
+    def _compiled_region(self, key):
+        """:meth:`_region` by the compiled kernel (critical_region in _lp.c), which leaves a Chebyshev
+        ball or a minimal-form row it does not decide to the Python here."""
+        kernel = self.kernel
+        status = kernel(key)
+        out = kernel.out
+        self.lp.count += out.lps
+        if status == REGION_REJECTED:
+            return None
+        if status == REGION_WEAK:
+            return out.weak
+        G, g = kernel.G[:out.reps], kernel.g[:out.reps]
+        if status == REGION_BALL:
+            center, radius = chebyshev(self.lp, G, g)
+            if center is None or radius < tol.MIN_RADIUS:
+                return None
+        else:
+            center, radius = kernel.center.copy(), out.radius
+        facets = kernel.keep[:out.reps].nonzero()[0] if status == REGION_OK else \
+            minimal_form(self.lp, G, g, center, in_box=True)
+        start = kernel.start[:out.reps + 1].tolist()
+        tagged = list(zip(kernel.kind[:start[-1]].tolist(), kernel.index[:start[-1]].tolist()))
+        tags = [tuple(tagged[start[f]:start[f + 1]]) for f in facets.tolist()]
+        k, nv, n1 = len(key), kernel.nv, kernel.n + 1
+        QR = kernel.Q[:k * nv].reshape(k, nv).T.copy(), kernel.R[:k * k].reshape(k, k).copy()
+        lam = kernel.lam[:k * n1].reshape(k, n1).copy()
+        return _Candidate(key, G[facets], g[facets], tags, lam, QR, kernel.Kz.copy(), kernel.kz.copy(),
+                          center, radius)
 
     def _rows(self, key):
         """Half-spaces of the region of ``key`` (unnormalised), its multipliers, the QR factors of
