@@ -306,8 +306,11 @@ def test_compiled_region_is_the_python_region(case):
         np.testing.assert_allclose(compiled.lam, python.lam, atol=1e-9)
         np.testing.assert_allclose(np.column_stack([compiled.Kz, compiled.kz]),
                                    np.column_stack([python.Kz, python.kz]), atol=1e-9)
-        Q, R = compiled.QR
-        np.testing.assert_allclose(Q @ R, enumerator.M[list(key)].T, atol=1e-12)
+        for (Qt, W), basis in ((compiled.basis, "compiled"), (python.basis, "python")):   # M_key' = Q R
+            M_key = enumerator.M[list(key)]
+            np.testing.assert_allclose(Qt @ Qt.T, np.eye(len(key)), atol=1e-12, err_msg=basis)
+            np.testing.assert_allclose(Qt.T @ (Qt @ M_key.T), M_key.T, atol=1e-12, err_msg=basis)
+            np.testing.assert_allclose(W @ M_key.T, np.eye(len(key)), atol=1e-9, err_msg=basis)
         assert compiled.radius == pytest.approx(python.radius, abs=1e-7)
         assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-8
     assert outcomes["_Candidate"] > len(enumerator.regions) and outcomes["NoneType"] > 0

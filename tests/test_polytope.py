@@ -89,6 +89,36 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n, kernel):
         assert np.all(Gp @ centre <= gp + 1e-9)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_kernel_facet_ball_matches_highs(n):
+    """The kernel's radius of a facet piece {G_i x <= g_i, i != f; E x <= e} within G_f x = g_f, as the
+    ratio test poses it: extra rows cutting the facet (some pieces empty, some thin), and rows
+    parallel to the hyperplane (constant there). A radius it reports is HiGHS's; "empty" only where
+    HiGHS finds none; it leaves few to the caller."""
+    rng = np.random.default_rng(70 + n)
+    left = 0
+    for trial in range(60):
+        G, g, x0 = polytope(rng, 6, n)
+        f = trial % len(g)
+        E = unit_rows(rng, 2, n)
+        through = x0 + rng.uniform(-1, 1, n) * (0.5 if trial % 4 else 1e-3)
+        e = E @ through + (rng.uniform(-0.2, 0.2, 2) if trial % 3 else 1e-10)
+        if trial % 5 == 0:                                 # a row parallel to the hyperplane
+            E, e = np.vstack([E, G[f]]), np.append(e, g[f] + (0.5 if trial % 2 else -0.5))
+        status, radius = KERNEL.facet_ball(G, g, f, np.ascontiguousarray(E), e)
+        others = np.arange(len(g)) != f
+        expected = highs_radius(np.vstack([G[others], E]), np.concatenate([g[others], e]), G[f], g[f])
+        if status == 2:
+            left += 1
+        elif status == 1:
+            assert expected < 1e-9, trial
+        elif radius >= 1e-6:
+            assert radius == pytest.approx(expected, abs=1e-9), trial
+        else:                                              # proved below MIN_RADIUS / 2
+            assert radius < 0.5e-9 and expected < 1e-8, trial
+    assert left <= 6
+
+
 @pytest.mark.parametrize("method", ["kernel", "qhull", "python"])
 @pytest.mark.parametrize("in_box", [False, True])
 @pytest.mark.parametrize("n", [2, 4, 6, 8])

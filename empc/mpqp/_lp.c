@@ -239,7 +239,7 @@ typedef struct {
 typedef struct {
     int k, reps, weak, lps;
     double radius;
-    double *Q, *R, *lam, *Kz, *kz;      /* Q (k columns of nv), R (k x k), lambda (k x (n+1)), law */
+    double *Qt, *W, *lam, *Kz, *kz;     /* Q' and R^{-1} Q' (k x nv), lambda (k x (n+1)), the law */
     double *G, *g, *center, *bound;     /* reps (rows of the region, one per hyperplane), in g order */
     int *start, *kind, *index;          /* reps' tags: rows start[r] .. start[r+1]-1 of kind, index */
     unsigned char *keep;                /* facets among the reps */
@@ -290,7 +290,7 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
     /* QR of M_A', and the rank test on R's diagonal */
     double dmin = INFINITY, dmax = 0.0;
     for (int j = 0; j < k; j++) {
-        if (!append(nv, j, pb->M + (size_t)key[j] * nv, out->Q, Rs)) return REGION_REJECTED;
+        if (!append(nv, j, pb->M + (size_t)key[j] * nv, out->Qt, Rs)) return REGION_REJECTED;
         double r = Rs[j * MAX_N + j];
         dmin = r < dmin ? r : dmin;
         dmax = r > dmax ? r : dmax;
@@ -318,12 +318,16 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
             return REGION_WEAK;
         }
     }
-    for (int i = 0; i < k; i++)
-        for (int j = 0; j < k; j++) out->R[i * k + j] = j < i ? 0.0 : Rs[i * MAX_N + j];
+    for (int l = 0; l < nv; l++)                  /* R W = Q': W = R^{-1} Q' (k x nv) */
+        for (int j = k - 1; j >= 0; j--) {
+            double s = out->Qt[(size_t)j * nv + l];
+            for (int i = j + 1; i < k; i++) s -= Rs[j * MAX_N + i] * out->W[(size_t)i * nv + l];
+            out->W[(size_t)j * nv + l] = s / Rs[j * MAX_N + j];
+        }
     for (int l = 0; l < nv; l++)
         for (int c = 0; c < n1; c++) {
             double s = 0.0;
-            for (int j = 0; j < k; j++) s += out->Q[(size_t)j * nv + l] * Y[j * n1 + c];
+            for (int j = 0; j < k; j++) s += out->Qt[(size_t)j * nv + l] * Y[j * n1 + c];
             V[l * n1 + c] = s;
         }
     /* the law: L' X = V, Kz = X[:, 1:] - H^{-1} F, kz = X[:, 0] - H^{-1} f */
@@ -502,6 +506,75 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
                             pb->redundancy, pb->feasibility, &lps, mwork);
     out->lps += lps;
     return stop < undecided ? REGION_ROW : REGION_OK;
+}
+
+/* The radius of the largest ball in {G_i x <= g_i, i != f; E x <= e} within the hyperplane G_f x = g_f
+ * (empc.mpqp.polytope.chebyshev with a hyperplane, capped at cap), for the enumerator's ratio test:
+ * on the coordinates w of x = x0 + N w (N the Householder basis of the hyperplane) each row weighs the
+ * norm of its normal there, and rows parallel to it are constant. Returns 0 with *radius decided (at
+ * least 1e3 min_radius, or proved below min_radius / 2 by the multipliers), 1 when the set is empty,
+ * 2 when not decided here (the caller solves it). Rows of G and E have unit norm. */
+int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, const double *E, const double *e,
+               double cap, double zero_row, double feasibility, double min_radius, double *radius)
+{
+    const double *a = G + (size_t)f * n;
+    int k = n - 1, k1 = n, rows = 0, status = 2;
+    if (n < 1 || n > MAX_N) return 2;
+    double v[MAX_N], x0[MAX_N], norm = sqrt(dot(n, a, a));
+    for (int l = 0; l < n; l++) v[l] = a[l] / norm, x0[l] = g[f] / norm * v[l];
+    v[0] += v[0] >= 0.0 ? 1.0 : -1.0;
+    double vv = dot(n, v, v) / 2.0;
+    double *A = malloc(((size_t)(m + m2 + 1) * (k1 + 1) + 2 * (size_t)(m + m2 + 1) + k1) * sizeof(double));
+    if (A == NULL) return 2;
+    double *b = A + (size_t)(m + m2 + 1) * k1, *x = b + m + m2 + 1, *y = x + k1;
+    x[k] = cap;
+    for (int i = 0; i < m + m2; i++) {
+        if (i == f) continue;
+        const double *Gi = i < m ? G + (size_t)i * n : E + (size_t)(i - m) * n;
+        double *Ar = A + (size_t)rows * k1, gi = (i < m ? g[i] : e[i - m]) - dot(n, Gi, x0), vG = dot(n, v, Gi);
+        for (int c = 0; c < k; c++) Ar[c] = Gi[c + 1] - vG * v[c + 1] / vv;     /* G_i N */
+        double w = sqrt(dot(k, Ar, Ar));
+        if (w <= zero_row) {                                    /* constant on the hyperplane */
+            if (gi < -feasibility) {
+                free(A);
+                return 1;
+            }
+            continue;
+        }
+        Ar[k] = w;
+        b[rows++] = gi;
+        x[k] = fmin(x[k], gi / w);
+    }
+    if (rows == 0) {
+        *radius = cap;
+        free(A);
+        return 0;
+    }
+    double *top = A + (size_t)rows * k1;
+    memset(top, 0, (size_t)k1 * sizeof(double));
+    memset(x, 0, (size_t)k * sizeof(double));
+    top[k] = 1.0;
+    b[rows] = cap;
+    int lp = lp_max(rows + 1, k1, A, b, top, x, y, 50 * (rows + 1 + k1), INFINITY);
+    for (int r = 0; r <= rows && lp == LP_OPTIMAL; r++)
+        if (dot(k1, A + (size_t)r * k1, x) - b[r] > 1e-8) lp = LP_DEPENDENT;
+    if (lp == LP_OPTIMAL) {
+        *radius = x[k];
+        if (x[k] >= 1e3 * min_radius) {
+            status = 0;
+        } else {                  /* the multipliers' bound on r (as _proves_bound's first test) */
+            double yb = 0.0, residual = 0.0;
+            for (int r = 0; r <= rows; r++) yb += y[r] * b[r];
+            for (int c = 0; c < k1; c++) {
+                double s = -top[c];
+                for (int r = 0; r <= rows; r++) s += y[r] * A[(size_t)r * k1 + c];
+                residual += fabs(s);
+            }
+            status = residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * min_radius ? 0 : 2;
+        }
+    }
+    free(A);
+    return status;
 }
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_lp", NULL, -1, NULL, NULL, NULL, NULL, NULL};

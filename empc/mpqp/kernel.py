@@ -39,6 +39,10 @@ class Kernel:
         self.region_work.restype = _INT
         self.region_work.argtypes = [_INT, _INT, _INT]
         self.max_n = ctypes.c_int.in_dll(lib, "max_n").value
+        self._facet_ball = lib.facet_ball
+        self._facet_ball.restype = _INT
+        self._facet_ball.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _INT, _POINTER, _POINTER] + \
+            [_DOUBLE] * 4 + [_POINTER]
 
     def minimal_rows(self, G, g, center, rows, implied, start, bound, keep):
         """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c): updates
@@ -51,6 +55,16 @@ class Kernel:
                                   implied.ctypes.data, len(rows), start, bound.ctypes.data, keep.ctypes.data,
                                   tol.REDUNDANCY, tol.LP, lps.ctypes.data, work.ctypes.data)
         return stop, int(lps[0])
+
+    def facet_ball(self, G, g, f, E, e):
+        """The radius of the largest ball in {G_i x <= g_i, i != f; E x <= e} within G_f x = g_f, capped at
+        1 (unit-norm rows, contiguous float64): (status, radius), status 0 decided, 1 empty, 2 not
+        decided here (the caller solves the LP)."""
+        m, n = G.shape
+        radius = ctypes.c_double(np.nan)
+        status = self._facet_ball(m, n, G.ctypes.data, g.ctypes.data, f, len(e), E.ctypes.data, e.ctypes.data,
+                                  1.0, tol.ZERO_ROW, tol.LP, tol.MIN_RADIUS, ctypes.addressof(radius))
+        return status, radius.value
 
     def lp_max(self, A, b, c, x):
         """max c'x s.t. A x <= b from the feasible x (updated in place): (status, multipliers); status 0
@@ -75,7 +89,7 @@ class _Problem(ctypes.Structure):
 
 class _Region(ctypes.Structure):
     _fields_ = [(name, _INT) for name in ("k", "reps", "weak", "lps")] + [("radius", _DOUBLE)] + \
-               [(name, _POINTER) for name in ("Q", "R", "lam", "Kz", "kz", "G", "g", "center", "bound", "start",
+               [(name, _POINTER) for name in ("Qt", "W", "lam", "Kz", "kz", "G", "g", "center", "bound", "start",
                                               "kind", "index", "keep", "work", "iwork")]
 
 
@@ -93,14 +107,14 @@ class RegionKernel:
         self._data.append(np.ascontiguousarray(usable, dtype=np.uint8))
         self.problem = _Problem(m, nv, n, *(a.ctypes.data for a in self._data), tol.ZERO_ROW, tol.RANK,
                                 tol.REDUNDANCY, tol.SAME_HYPERPLANE, tol.MIN_RADIUS, tol.LP)
-        self.Q, self.R, self.lam = np.empty(nv * nv), np.empty(nv * nv), np.empty(nv * (n + 1))
+        self.Qt, self.W, self.lam = np.empty(nv * nv), np.empty(nv * nv), np.empty(nv * (n + 1))
         self.Kz, self.kz, self.G, self.g = np.empty((nv, n)), np.empty(nv), np.empty((P, n)), np.empty(P)
         self.center, self.bound = np.empty(n), np.empty(P)
         self.start, self.kind, self.index = np.empty(P + 1, np.intc), np.empty(P, np.intc), np.empty(P, np.intc)
         self.keep = np.empty(P, np.uint8)
         self._work, self._iwork = np.empty(kernel.region_work(m, nv, n)), np.empty(4 * P, np.intc)
         self.out = _Region(0, 0, 0, 0, 0.0, *(a.ctypes.data for a in (
-            self.Q, self.R, self.lam, self.Kz, self.kz, self.G, self.g, self.center, self.bound, self.start,
+            self.Qt, self.W, self.lam, self.Kz, self.kz, self.G, self.g, self.center, self.bound, self.start,
             self.kind, self.index, self.keep, self._work, self._iwork)))
         self._key = np.empty(m, np.intc)
         self._pointers = ctypes.addressof(self.problem), self._key.ctypes.data, ctypes.addressof(self.out)

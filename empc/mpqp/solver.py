@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+from bisect import bisect_left, bisect_right
 import sys
 import time
 from collections import deque
@@ -44,7 +45,7 @@ from .polytope import (SAME_CLOSE, LPCounter, chebyshev, group_parallel, minimal
 from .problem import MPQP
 from .qp import least_distance_active_set
 
-_min, _max = np.minimum.reduce, np.maximum.reduce
+_min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 
 DUAL, PRIMAL, BOX = 0, 1, 2
 _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest is reported unresolved
@@ -53,20 +54,35 @@ _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest
 class _Candidate:
     """A region in the scaled space t: facets G t <= g with their row tags, and the law of z."""
 
-    __slots__ = ("active", "G", "g", "tags", "lam", "QR", "Kz", "kz", "center", "radius", "offsets")
+    __slots__ = ("active", "G", "g", "tags", "lam", "basis", "Kz", "kz", "center", "radius", "offsets",
+                 "_order", "_sorted", "outside", "alpha")
 
-    def __init__(self, active, G, g, tags, lam, QR, Kz, kz, center, radius):
+    def __init__(self, active, G, g, tags, lam, basis, Kz, kz, center, radius):
         self.active, self.G, self.g, self.tags = active, G, g, tags
-        self.lam, self.QR, self.Kz, self.kz, self.center, self.radius = lam, QR, Kz, kz, center, radius
+        self.lam, self.basis, self.Kz, self.kz, self.center, self.radius = lam, basis, Kz, kz, center, radius
         self.offsets = g.tolist()
+        self._order = sorted(range(len(self.offsets)), key=self.offsets.__getitem__)
+        self._sorted = [self.offsets[k] for k in self._order]
+        self.outside = self.alpha = None         # set by the enumerator: see _Enumerator._steps
+
+    def span(self, M):
+        """For each facet with one tag, a constraint j becoming active there: whether M_j lies outside
+        the span of M_𝒜' (then 𝒜 + j is independent), and its coordinates alpha in it (M_j = M_𝒜' alpha
+        inside), for all facets at once (the other facets' rows are meaningless)."""
+        Mj = M[[tags[0][1] if len(tags) == 1 and tags[0][0] == PRIMAL else 0 for tags in self.tags]]
+        Qt, W = self.basis
+        residual = Mj - (Mj @ Qt.T) @ Qt
+        self.outside = (np.sqrt(_sum(residual * residual, axis=1)) > tol.RANK).tolist()
+        self.alpha = Mj @ W.T
 
     def facing(self, other: _Candidate, f) -> list[int]:
         """This region's facets on the hyperplane of facet f of ``other``, reversed: the test of
-        :func:`~empc.mpqp.polytope.same_hyperplane`, offsets first (they rule out all but a few),
-        on Python floats (a crossing asks this twice; numpy's overhead per call was most of it)."""
-        offset, close = -other.offsets[f], SAME_CLOSE
-        return [k for k, e in enumerate(self.offsets)
-                if abs(e - offset) <= close and _max(np.abs(self.G[k] + other.G[f])) <= close]
+        :func:`~empc.mpqp.polytope.same_hyperplane`, offsets first (bisected in their sorted list, they
+        rule out all but a few), on Python floats (a crossing asks this twice; numpy's overhead per
+        call was most of it)."""
+        offset, close, normal = -other.offsets[f], SAME_CLOSE, other.G[f]
+        rows = self._order[bisect_left(self._sorted, offset - close):bisect_right(self._sorted, offset + close)]
+        return sorted(k for k in rows if _max(np.abs(self.G[k] + normal)) <= close)
 
 
 class _Enumerator:
@@ -139,6 +155,7 @@ class _Enumerator:
                 self.rejected.add(key)
                 return None
             if isinstance(result, _Candidate):
+                result.span(self.M)
                 return result
             active = [i for i in key if i != result]      # weakly active everywhere: dropped
 
@@ -148,7 +165,7 @@ class _Enumerator:
         rows = self._rows(key)
         if rows is None:
             return None
-        G, g, kinds, index, lam, QR, Kz, kz, weak = rows
+        G, g, kinds, index, lam, basis, Kz, kz, weak = rows
         if weak is not None:
             return weak
         normal = normalise(G, g)
@@ -168,7 +185,7 @@ class _Enumerator:
         facets = minimal_form(self.lp, G, g, center, in_box=True)
         kinds, index = kinds.tolist(), index.tolist()
         tags = [tuple((kinds[r], index[r]) for r in groups[f][1]) for f in facets]
-        return _Candidate(key, G[facets], g[facets], tags, lam, QR, Kz, kz, center, radius)
+        return _Candidate(key, G[facets], g[facets], tags, lam, basis, Kz, kz, center, radius)
 
     def _compiled_region(self, key):
         """:meth:`_region` by the compiled kernel (critical_region in _lp.c), which leaves a Chebyshev
@@ -194,14 +211,14 @@ class _Enumerator:
         tagged = list(zip(kernel.kind[:start[-1]].tolist(), kernel.index[:start[-1]].tolist()))
         tags = [tuple(tagged[start[f]:start[f + 1]]) for f in facets.tolist()]
         k, nv, n1 = len(key), kernel.nv, kernel.n + 1
-        QR = kernel.Q[:k * nv].reshape(k, nv).T.copy(), kernel.R[:k * k].reshape(k, k).copy()
+        basis = kernel.Qt[:k * nv].reshape(k, nv).copy(), kernel.W[:k * nv].reshape(k, nv).copy()
         lam = kernel.lam[:k * n1].reshape(k, n1).copy()
-        return _Candidate(key, G[facets], g[facets], tags, lam, QR, kernel.Kz.copy(), kernel.kz.copy(),
+        return _Candidate(key, G[facets], g[facets], tags, lam, basis, kernel.Kz.copy(), kernel.kz.copy(),
                           center, radius)
 
     def _rows(self, key):
-        """Half-spaces of the region of ``key`` (unnormalised), its multipliers, the QR factors of
-        M_key', the law, and an identically-zero multiplier's constraint index (weakly active
+        """Half-spaces of the region of ``key`` (unnormalised), its multipliers, (Q', R^{-1} Q') of
+        M_key' = Q R, the law, and an identically-zero multiplier's constraint index (weakly active
         everywhere) if there is one."""
         M, d, D, n = self.M, self.d, self.D, self.n
         usable = self.usable.copy()
@@ -221,8 +238,9 @@ class _Enumerator:
             weak = (lam_norm <= tol.ZERO_ROW).nonzero()[0]
             if len(weak):
                 return (None,) * 8 + (key[weak[0]],)
+            basis = np.ascontiguousarray(Q.T), lapack.dtrtrs(R, Q.T)[0]
         else:
-            Q, R = np.zeros((M.shape[1], 0)), np.zeros((0, 0))
+            Q, basis = np.zeros((M.shape[1], 0)), (np.zeros((0, M.shape[1])), np.zeros((0, M.shape[1])))
             lam = np.zeros((0, n + 1))
             V = np.zeros((M.shape[1], n + 1))
         MV = M[inactive] @ V
@@ -239,7 +257,7 @@ class _Enumerator:
         LinvT_V = lapack.dtrtrs(self.L, V, lower=1, trans=1)[0]
         Kz = LinvT_V[:, 1:] - self.Hinv_F
         kz = LinvT_V[:, 0] - self.Hinv_f
-        return G, g, kinds, index, lam, (Q, R), Kz, kz, None
+        return G, g, kinds, index, lam, basis, Kz, kz, None
 
     def region_at(self, t0):
         """The region whose law is optimal at t0, from the QP's active set there; None if infeasible
@@ -333,7 +351,7 @@ class _Enumerator:
             if kind == DUAL:
                 keys = [tuple(sorted(set(cand.active) - {i}))]
             else:
-                keys = self._entering(cand, f, i)
+                keys = self._entering(cand, f)
                 if keys == "boundary":
                     return self._bounds(cand, f)
             neighbours = [self._known_or_new(key) for key in keys or ()]
@@ -358,7 +376,7 @@ class _Enumerator:
         if kind == DUAL:
             keys = [tuple(sorted(set(nb.active) - {i}))]
         elif kind == PRIMAL:
-            steps = self._steps(nb, i)
+            steps = self._steps(nb, back)
             keys = None if steps == "boundary" else steps[0]   # more than one: the ratio test decides
         else:
             return
@@ -374,8 +392,8 @@ class _Enumerator:
         self.boundary.append(np.concatenate([cand.G[f], cand.g[f:f + 1]]))
         return ()
 
-    def _entering(self, cand: _Candidate, f, j):
-        """Active sets across the facet F where constraint j becomes active, which together cover F
+    def _entering(self, cand: _Candidate, f):
+        """Active sets across the facet F where its constraint j becomes active, which together cover F
         (None when the ratio test leaves no piece of positive width: F is covered point-wise).
 
         𝒜 + j if independent: on F its law equals 𝒜's, so it covers all of F. Otherwise
@@ -388,12 +406,11 @@ class _Enumerator:
         computed 4057 of their regions beside its 3529). If alpha <= 0 the QP is infeasible beyond F
         (Farkas): "boundary".
         """
-        steps = self._steps(cand, j)
+        steps = self._steps(cand, f)
         if steps == "boundary" or len(steps[0]) == 1:
             return steps if steps == "boundary" else steps[0]
         exchange, positive, alpha = steps
         ratios = cand.lam[positive] / alpha[positive, None]            # affine in t, one row per k
-        others = np.arange(len(cand.g)) != f
         winner = self._clear_winner(cand, f, ratios)
         keys = []
         for n, key in enumerate(exchange):
@@ -403,32 +420,36 @@ class _Enumerator:
                 wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])
                 if wins_k is None:
                     continue
-                G, g = np.vstack([cand.G[others], wins_k[0]]), np.concatenate([cand.g[others], wins_k[1]])
-                _, radius = chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])
-                if radius < tol.MIN_RADIUS:
+                if self._facet_radius(cand, f, *wins_k[:2]) < tol.MIN_RADIUS:
                     continue
             keys.append(key)
         return keys or None
 
-    def _steps(self, cand: _Candidate, j):
-        """The active sets across a facet where constraint j becomes active, before any ratio test:
-        "boundary" (the QP is infeasible beyond: M_j = alpha' M_𝒜 with alpha <= 0, Farkas), or
+    def _facet_radius(self, cand: _Candidate, f, E, e):
+        """The Chebyshev radius of the part of facet f of cand where E t <= e (unit-norm rows)."""
+        if self.kernel is not None:
+            self.lp.count += 1
+            status, radius = polytope.KERNEL.facet_ball(cand.G, cand.g, f, E, e)
+            if status < 2:
+                return radius if status == 0 else -np.inf
+        others = np.arange(len(cand.g)) != f
+        G, g = np.vstack([cand.G[others], E]), np.concatenate([cand.g[others], e])
+        return chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])[1]
+
+    @staticmethod
+    def _steps(cand: _Candidate, f):
+        """The active sets across facet f where its constraint j becomes active, before any ratio
+        test: "boundary" (the QP is infeasible beyond: M_j = M_𝒜' alpha with alpha <= 0, Farkas), or
         ([𝒜 + j],) when M_j is outside the span of M_𝒜', or (exchanges 𝒜 + j - k for alpha_k > 0,
         those k, alpha)."""
-        act = list(cand.active)
-        Mj = self.M[j]
-        if not act:
-            return "boundary" if not np.any(Mj) else ([(j,)],)
-        Q, R = cand.QR
-        beta = Q.T @ Mj
-        residual = Mj - Q @ beta
-        if np.sqrt(residual.dot(residual)) > tol.RANK:   # M_j outside the span of M_𝒜'
-            return ([tuple(sorted(act + [j]))],)
-        alpha = lapack.dtrtrs(R, beta)[0]
-        if (alpha <= tol.RANK).all():
-            return "boundary"
+        j, act = cand.tags[f][0][1], cand.active
+        if cand.outside[f]:
+            return ([tuple(sorted(act + (j,)))],)
+        alpha = cand.alpha[f]
         positive = (alpha > tol.RANK).nonzero()[0]
-        return [tuple(sorted([a for a in act if a != act[k]] + [j])) for k in positive], positive, alpha
+        if not len(positive):
+            return "boundary"
+        return [tuple(sorted([a for a in act if a != act[k]] + [j])) for k in positive.tolist()], positive, alpha
 
     @staticmethod
     def _clear_winner(cand: _Candidate, f, ratios, margin=1e-6):
