@@ -15,6 +15,7 @@ from empc import MPQP, MPQPError, solve_mpqp, solve_qp
 from empc.blas import one_blas_thread
 from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import polytope, solver
+from empc.mpqp.kernel import KERNEL
 from empc.verify import sample_partition
 
 POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
@@ -315,6 +316,32 @@ def test_compiled_region_is_the_python_region(case):
         assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-8
     assert outcomes["_Candidate"] > len(enumerator.regions) and outcomes["NoneType"] > 0
     assert (outcomes["int"] > 0) == (case == "zero multiplier")
+
+
+def test_compiled_ratio_test_is_the_python_one():
+    """The dual ratio test's pieces across each exchange facet of pop_mpqp1_021 (7 parameters, 679
+    regions), by exchange_pieces in C and by the enumerator's Python: the same clear winner, and the
+    same pieces of positive width (Chebyshev LPs in the facet)."""
+    enumerator = solver._Enumerator(pop_problem(20), 100_000, None)
+    enumerator.run()
+    decided = 0
+    for cand in enumerator.regions:
+        for f, tags in enumerate(cand.tags):
+            if len(tags) != 1 or tags[0][0] != solver.PRIMAL:
+                continue
+            steps = enumerator._steps(cand, f)
+            if steps == "boundary" or len(steps[0]) == 1:
+                continue
+            exchange, positive, alpha = steps
+            ratios = cand.lam[positive] / alpha[positive, None]
+            keep, _ = KERNEL.exchange_pieces(cand.G, cand.g, f, cand.center, ratios, [False] * len(exchange),
+                                             solver.WINNER_MARGIN)
+            winner = enumerator._clear_winner(cand, f, ratios)
+            for k, kept in enumerate(keep):
+                if kept != 2:
+                    assert kept == (k == winner or enumerator._piece_has_width(cand, f, ratios, k)), (cand.active, f)
+                    decided += 1
+    assert decided > 1000
 
 
 def test_one_blas_thread_limits_and_restores_blas():

@@ -577,6 +577,68 @@ int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, co
     return status;
 }
 
+/* The dual ratio test across facet f of the region {G t <= g} (m rows of n, centre c): p exchanges k
+ * whose ratios lambda_k / alpha_k are affine in t, r_k0 + r_k't (rows of ratios, p x (n + 1)). The k
+ * smallest by margin where the ray from c along G_f meets the facet, the other facets margin away there,
+ * is kept (empc.mpqp.solver._Enumerator._clear_winner), so is a k with skip[k]; any other k when its
+ * piece of the facet, {t : r_k0 + r_k't <= r_l0 + r_l't for all l}, has a Chebyshev radius of at least
+ * min_radius (facet_ball; a constant row there empties it or is dropped). keep[k]: 0, 1, or 2 when not
+ * decided here (the caller solves the piece's LP). Returns the LPs solved, or -1 out of memory. */
+int exchange_pieces(int m, int n, const double *G, const double *g, int f, const double *center, int p,
+                    const double *ratios, const unsigned char *skip, double margin, double zero_row,
+                    double redundancy, double feasibility, double min_radius, unsigned char *keep)
+{
+    const int n1 = n + 1;
+    const double *Gf = G + (size_t)f * n;
+    double point[MAX_N], step = g[f] - dot(n, Gf, center);
+    int winner = -1, lps = 0;
+    if (n > MAX_N) return -1;
+    for (int l = 0; l < n; l++) point[l] = center[l] + step * Gf[l];
+    double least = INFINITY, first = INFINITY, second = INFINITY;
+    for (int r = 0; r < m; r++)
+        if (r != f) least = fmin(least, g[r] - dot(n, G + (size_t)r * n, point));
+    if (least >= margin) {
+        for (int k = 0; k < p; k++) {
+            double at = ratios[(size_t)k * n1] + dot(n, ratios + (size_t)k * n1 + 1, point);
+            if (at < first) {
+                second = first, first = at, winner = k;
+            } else if (at < second) {
+                second = at;
+            }
+        }
+        if (!(second - first > margin)) winner = -1;
+    }
+    double *E = malloc(((size_t)p * n + p) * sizeof(double));
+    if (E == NULL) return -1;
+    double *e = E + (size_t)p * n;
+    for (int k = 0; k < p; k++) {
+        keep[k] = 1;
+        if (k == winner || skip[k]) continue;
+        const double *rk = ratios + (size_t)k * n1;
+        int rows = 0;
+        for (int l = 0; l < p && keep[k]; l++) {
+            if (l == k) continue;
+            const double *rl = ratios + (size_t)l * n1;
+            double *El = E + (size_t)rows * n, el = rl[0] - rk[0];
+            for (int c = 0; c < n; c++) El[c] = rk[c + 1] - rl[c + 1];
+            double norm = sqrt(dot(n, El, El));
+            if (norm <= zero_row) {                 /* constant: always or never k's piece */
+                keep[k] = el >= -redundancy;
+                continue;
+            }
+            for (int c = 0; c < n; c++) El[c] /= norm;
+            e[rows++] = el / norm;
+        }
+        if (!keep[k]) continue;
+        double radius = -INFINITY;
+        lps++;
+        int status = facet_ball(m, n, G, g, f, rows, E, e, 1.0, zero_row, feasibility, min_radius, &radius);
+        keep[k] = status == 2 ? 2 : status == 0 && radius >= min_radius;
+    }
+    free(E);
+    return lps;
+}
+
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_lp", NULL, -1, NULL, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__lp(void)

@@ -43,6 +43,10 @@ class Kernel:
         self._facet_ball.restype = _INT
         self._facet_ball.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _INT, _POINTER, _POINTER] + \
             [_DOUBLE] * 4 + [_POINTER]
+        self._exchange_pieces = lib.exchange_pieces
+        self._exchange_pieces.restype = _INT
+        self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER, _POINTER] + \
+            [_DOUBLE] * 5 + [_POINTER]
 
     def minimal_rows(self, G, g, center, rows, implied, start, bound, keep):
         """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c): updates
@@ -65,6 +69,20 @@ class Kernel:
         status = self._facet_ball(m, n, G.ctypes.data, g.ctypes.data, f, len(e), E.ctypes.data, e.ctypes.data,
                                   1.0, tol.ZERO_ROW, tol.LP, tol.MIN_RADIUS, ctypes.addressof(radius))
         return status, radius.value
+
+    def exchange_pieces(self, G, g, f, center, ratios, skip, margin):
+        """Which exchanges of the dual ratio test across facet f of {G t <= g} cover a piece of it (see
+        exchange_pieces in _lp.c): (keep, LPs solved), keep[k] 0 or 1, or 2 if the caller decides.
+        G, g, center, ratios contiguous float64; skip a list of bools."""
+        m, n = G.shape
+        skip = np.array(skip, dtype=np.uint8)
+        keep = np.empty(len(ratios), dtype=np.uint8)
+        lps = self._exchange_pieces(m, n, G.ctypes.data, g.ctypes.data, f, center.ctypes.data, len(ratios),
+                                    ratios.ctypes.data, skip.ctypes.data, margin, tol.ZERO_ROW, tol.REDUNDANCY,
+                                    tol.LP, tol.MIN_RADIUS, keep.ctypes.data)
+        if lps < 0:
+            raise MemoryError("the kernel's exchange_pieces")
+        return keep.tolist(), lps
 
     def lp_max(self, A, b, c, x):
         """max c'x s.t. A x <= b from the feasible x (updated in place): (status, multipliers); status 0

@@ -48,6 +48,7 @@ from .qp import least_distance_active_set
 _min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 
 DUAL, PRIMAL, BOX = 0, 1, 2
+WINNER_MARGIN = 1e-6    # the ratio test's winner at a point: by this, with the other facets this far
 _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest is reported unresolved
 
 
@@ -69,6 +70,8 @@ class _Candidate:
         """For each facet with one tag, a constraint j becoming active there: whether M_j lies outside
         the span of M_𝒜' (then 𝒜 + j is independent), and its coordinates alpha in it (M_j = M_𝒜' alpha
         inside), for all facets at once (the other facets' rows are meaningless)."""
+        if not len(M):                           # no constraints: no such facets
+            return
         Mj = M[[tags[0][1] if len(tags) == 1 and tags[0][0] == PRIMAL else 0 for tags in self.tags]]
         Qt, W = self.basis
         residual = Mj - (Mj @ Qt.T) @ Qt
@@ -411,30 +414,30 @@ class _Enumerator:
             return steps if steps == "boundary" else steps[0]
         exchange, positive, alpha = steps
         ratios = cand.lam[positive] / alpha[positive, None]            # affine in t, one row per k
-        winner = self._clear_winner(cand, f, ratios)
-        keys = []
-        for n, key in enumerate(exchange):
-            computed = key in self.found or key in self.candidates
-            if n != winner and not (computed and self._adjacent(self._known_or_new(key), cand, f)):
-                wins = ratios[np.arange(len(ratios)) != n]                  # k's ratio the smallest:
-                wins_k = normalise(ratios[n, 1:] - wins[:, 1:], wins[:, 0] - ratios[n, 0])
-                if wins_k is None:
-                    continue
-                if self._facet_radius(cand, f, *wins_k[:2]) < tol.MIN_RADIUS:
-                    continue
-            keys.append(key)
+        def adjacent(key):          # computed already, with F's hyperplane as a facet
+            return (key in self.found or key in self.candidates) and self._adjacent(self._known_or_new(key), cand, f)
+
+        if self.kernel is not None:
+            keep, lps = polytope.KERNEL.exchange_pieces(cand.G, cand.g, f, cand.center, ratios,
+                                                        [adjacent(key) for key in exchange], WINNER_MARGIN)
+            self.lp.count += lps
+        else:
+            winner = self._clear_winner(cand, f, ratios)
+            keep = [1 if n == winner or adjacent(key) else 2 for n, key in enumerate(exchange)]
+        keys = [key for n, key in enumerate(exchange)
+                if keep[n] == 1 or (keep[n] == 2 and self._piece_has_width(cand, f, ratios, n))]
         return keys or None
 
-    def _facet_radius(self, cand: _Candidate, f, E, e):
-        """The Chebyshev radius of the part of facet f of cand where E t <= e (unit-norm rows)."""
-        if self.kernel is not None:
-            self.lp.count += 1
-            status, radius = polytope.KERNEL.facet_ball(cand.G, cand.g, f, E, e)
-            if status < 2:
-                return radius if status == 0 else -np.inf
+    def _piece_has_width(self, cand: _Candidate, f, ratios, k):
+        """Whether exchange k's piece of facet f (where its ratio is the smallest) has a Chebyshev
+        ball of radius MIN_RADIUS within the facet."""
+        wins = ratios[np.arange(len(ratios)) != k]
+        wins_k = normalise(ratios[k, 1:] - wins[:, 1:], wins[:, 0] - ratios[k, 0])
+        if wins_k is None:
+            return False
         others = np.arange(len(cand.g)) != f
-        G, g = np.vstack([cand.G[others], E]), np.concatenate([cand.g[others], e])
-        return chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])[1]
+        G, g = np.vstack([cand.G[others], wins_k[0]]), np.concatenate([cand.g[others], wins_k[1]])
+        return chebyshev(self.lp, G, g, cand.G[f][None], cand.g[f:f + 1])[1] >= tol.MIN_RADIUS
 
     @staticmethod
     def _steps(cand: _Candidate, f):
@@ -452,7 +455,7 @@ class _Enumerator:
         return [tuple(sorted([a for a in act if a != act[k]] + [j])) for k in positive.tolist()], positive, alpha
 
     @staticmethod
-    def _clear_winner(cand: _Candidate, f, ratios, margin=1e-6):
+    def _clear_winner(cand: _Candidate, f, ratios, margin=WINNER_MARGIN):
         """The row of ``ratios`` smallest by ``margin`` at the point p where the ray from the region's
         centre along facet f's normal meets it, if the other facets are ``margin`` away from p there
         (then its piece of F holds a ball around p); else -1."""
