@@ -23,6 +23,13 @@
 #define LP_ABOVE 4
 #define MAX_N 64
 
+static double dot(int n, const double *a, const double *b)
+{
+    double s = 0.0;
+    for (int l = 0; l < n; l++) s += a[l] * b[l];
+    return s;
+}
+
 /* Appends row a to the orthonormal basis Q (n x k, column j at Q + j n) of the working set, with
  * column k of R (stride MAX_N, A_W' = Q R): Gram-Schmidt, twice. Returns 0 if a is (numerically)
  * dependent on the columns of Q. */
@@ -156,61 +163,146 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
     return status;
 }
 
-/* The LP loop of empc.mpqp.polytope.minimal_form over rows[start:], in turn: a row the box implies
- * is switched off (bound infinite); otherwise max G_i x over the other rows (row i relaxed to
- * g_i + 1) from the interior point center. The first feasible point beyond g_i + redundancy proves a
- * facet (row kept, its bound restored; the LP stops there); the optimum's multipliers, a Farkas
- * certificate on the other rows, proving G_i x <= g_i + redundancy prove it redundant (switched off).
- * Returns the position of the first row neither proves (the caller decides it and continues after
- * it), or n_rows. lps counts the LPs solved. work holds m + n doubles. */
+/* The first row the ray from c along d meets, if it meets it alone (by 1e-9 relative in the ray's
+ * parameter, as the rays of empc.mpqp.polytope.minimal_form), among the rows of finite bound; else -1.
+ * slack[j] = g_j - G_j c. */
+static int first_hit(int m, int n, const double *G, const double *slack, const double *bound, const double *d)
+{
+    double first = INFINITY, second = INFINITY;
+    int hit = -1;
+    for (int j = 0; j < m; j++) {
+        if (isinf(bound[j])) continue;
+        double gd = dot(n, G + (size_t)j * n, d);
+        if (gd <= 1e-12) continue;
+        double t = slack[j] / gd;
+        if (t < first) {
+            second = first, first = t, hit = j;
+        } else if (t < second) {
+            second = t;
+        }
+    }
+    return hit >= 0 && second - first > 1e-9 * (1.0 + fabs(first)) ? hit : -1;
+}
+
+/* The LP loop of empc.mpqp.polytope.minimal_form over rows[start:], in turn, after Clarkson (1994): a
+ * row the box implies is switched off (bound infinite); otherwise max G_i x, from the interior point
+ * center, over the facets known so far (rows kept and not in rows[start:], and those found since) and,
+ * with in_box (the set lies in [-1, 1]^n), the box, with row i relaxed to g_i + 1; over all rows
+ * instead when that is no smaller or unbounded. A point beyond g_i + redundancy feasible for all rows
+ * proves a facet (the LP stops there); if it violates other rows, the first row the ray from the centre
+ * towards it meets alone is a facet: added, and the LP solved again. The optimum's multipliers, a Farkas
+ * certificate on rows of the set (row i taking no part), proving G_i x <= g_i + redundancy prove row i
+ * redundant. Returns the position of the first row none of this decides (the caller decides it and
+ * continues after it), or n_rows; lps counts the LPs solved. */
 int minimal_rows(int m, int n, const double *G, const double *g, const double *center, const int *rows,
                  const unsigned char *implied, int n_rows, int start, double *bound, unsigned char *keep,
-                 double redundancy, double feasibility, int *lps, double *work)
+                 int in_box, double redundancy, double feasibility, int *lps)
 {
-    double *x = work, *y = work + n;
-    for (int r = start; r < n_rows; r++) {
+    const int size = m + 2 * n;
+    double *A = malloc(((size_t)size * n + 3 * (size_t)size + m + 2 * (size_t)n) * sizeof(double));
+    unsigned char *facet = malloc((size_t)m);
+    int *at = malloc((size_t)size * sizeof(int));
+    if (A == NULL || facet == NULL || at == NULL) {
+        free(A);
+        free(facet);
+        free(at);
+        return start;
+    }
+    double *b = A + (size_t)size * n, *y = b + size, *slack = y + size, *x = slack + m, *d = x + n;
+    for (int j = 0; j < m; j++) {
+        facet[j] = keep[j];
+        slack[j] = g[j] - dot(n, G + (size_t)j * n, center);
+    }
+    for (int r = start; r < n_rows; r++) facet[rows[r]] = 0;
+    int result = n_rows;
+    for (int r = start; r < n_rows && result == n_rows; r++) {
         int i = rows[r];
         const double *Gi = G + (size_t)i * n;
+        if (facet[i]) continue;                 /* found by an earlier row's ray */
         keep[i] = 0;
         if (implied[r]) {
             bound[i] = INFINITY;
             continue;
         }
         bound[i] = g[i] + 1.0;
-        memcpy(x, center, (size_t)n * sizeof(double));
-        (*lps)++;
-        int status = lp_max(m, n, G, bound, Gi, x, y, 50 * (m + n), g[i] + redundancy);
-        if (status != LP_OPTIMAL && status != LP_ABOVE) return r;
-        double value = 0.0;
-        for (int l = 0; l < n; l++) value += Gi[l] * x[l];
-        if (value > g[i] + redundancy) {
-            int feasible = 1;
-            for (int j = 0; j < m && feasible; j++) {
-                if (!keep[j] || j == i) continue;
-                double a = 0.0;
-                for (int l = 0; l < n; l++) a += G[(size_t)j * n + l] * x[l];
-                feasible = a <= g[j] + feasibility;
+        result = r;                                   /* unless decided below */
+        for (int attempt = 0; attempt <= m; attempt++) {
+            int k = 0, all = 0;
+            for (int j = 0; j < m; j++)             /* the LP's rows: known facets, row i relaxed, box */
+                if (facet[j] || j == i) {
+                    memcpy(A + (size_t)k * n, G + (size_t)j * n, (size_t)n * sizeof(double));
+                    b[k] = bound[j];
+                    at[k++] = j;
+                }
+            for (int l = 0; l < 2 * n && in_box; l++) {
+                if (Gi[l % n] * (l < n ? 1.0 : -1.0) > 1.0 - 1e-12) continue;    /* row i itself */
+                double *Ak = A + (size_t)k * n;
+                memset(Ak, 0, (size_t)n * sizeof(double));
+                Ak[l % n] = l < n ? 1.0 : -1.0;
+                b[k] = 1.0;
+                at[k++] = -1;
             }
-            if (!feasible) return r;
-            keep[i] = 1;
-            bound[i] = g[i];
-            continue;
+            memcpy(x, center, (size_t)n * sizeof(double));
+            (*lps)++;
+            int status = k < m ? lp_max(k, n, A, b, Gi, x, y, 50 * (k + n), g[i] + redundancy) : LP_UNBOUNDED;
+            if (status == LP_UNBOUNDED) {             /* on all rows */
+                all = 1;
+                memcpy(x, center, (size_t)n * sizeof(double));
+                *lps += k < m;
+                status = lp_max(m, n, G, bound, Gi, x, y, 50 * (m + n), g[i] + redundancy);
+            }
+            if (status != LP_OPTIMAL && status != LP_ABOVE) break;
+            double value = dot(n, Gi, x);
+            if (value > g[i] + redundancy) {
+                int feasible = 1;
+                for (int j = 0; j < m && feasible; j++)
+                    if (keep[j] && j != i) feasible = dot(n, G + (size_t)j * n, x) <= g[j] + feasibility;
+                if (feasible) {
+                    keep[i] = facet[i] = 1;
+                    bound[i] = g[i];
+                    result = n_rows;
+                    break;
+                }
+                for (int l = 0; l < n; l++) d[l] = x[l] - center[l];
+                int hit = all ? -1 : first_hit(m, n, G, slack, bound, d);
+                if (hit == i) {
+                    keep[i] = facet[i] = 1;
+                    bound[i] = g[i];
+                    result = n_rows;
+                } else if (hit >= 0 && !facet[hit]) {
+                    facet[hit] = 1;                   /* a facet: the LP again, with it */
+                    continue;
+                }
+                break;
+            }
+            /* certificate: G_i x = y'A x - (A'y - G_i)'x <= y'b + |A'y - G_i|_1 |x|_inf, |x|_inf <= 100 */
+            const double *rowsA = all ? G : A;
+            const double *rowsb = all ? bound : b;
+            int count = all ? m : k;
+            double yb = 0.0, residual = 0.0;
+            int own = 0;
+            for (int q = 0; q < count; q++)
+                if (y[q] > 0.0) {
+                    own |= (all ? q : at[q]) == i;
+                    yb += y[q] * rowsb[q];
+                }
+            for (int l = 0; l < n; l++) {
+                double s2 = -Gi[l];
+                for (int q = 0; q < count; q++)
+                    if (y[q] > 0.0) s2 += y[q] * rowsA[(size_t)q * n + l];
+                residual += fabs(s2);
+            }
+            if (!own && residual <= 1e-9 && yb + 100.0 * residual <= g[i] + redundancy) {
+                bound[i] = INFINITY;
+                result = n_rows;
+            }
+            break;
         }
-        if (y[i] > 0.0) return r;
-        /* certificate: G_i x = y'G x - (G'y - G_i)'x <= y'g + |G'y - G_i|_1 |x|_inf, |x|_inf <= 100 */
-        double yg = 0.0, residual = 0.0;
-        for (int l = 0; l < n; l++) {
-            double s = -Gi[l];
-            for (int j = 0; j < m; j++)
-                if (y[j] > 0.0) s += y[j] * G[(size_t)j * n + l];
-            residual += fabs(s);
-        }
-        for (int j = 0; j < m; j++)
-            if (y[j] > 0.0) yg += y[j] * g[j];
-        if (residual > 1e-9 || yg + 100.0 * residual > g[i] + redundancy) return r;
-        bound[i] = INFINITY;
     }
-    return n_rows;
+    free(A);
+    free(facet);
+    free(at);
+    return result;
 }
 
 /* ---------------------------------------------------------------------------------------------
@@ -247,13 +339,6 @@ typedef struct {
     int *iwork;                         /* 4 (m + 2n) ints */
 } Region;
 
-static double dot(int n, const double *a, const double *b)
-{
-    double s = 0.0;
-    for (int l = 0; l < n; l++) s += a[l] * b[l];
-    return s;
-}
-
 typedef struct {
     double g;
     int row;
@@ -273,7 +358,7 @@ const int max_n = MAX_N;
 int region_work(int m, int nv, int n)
 {
     int P = m + 2 * n, n1 = n + 1;
-    return 2 * MAX_N * MAX_N + 2 * nv * n1 + P * n + P + (P + 1) * n1 + (P + 1) + n1 + (P + 1) + P + (P + n);
+    return 2 * MAX_N * MAX_N + 2 * nv * n1 + P * n + P + (P + 1) * n1 + (P + 1) + n1 + (P + 1) + P;
 }
 
 int critical_region(const Problem *pb, const int *key, int k, Region *out)
@@ -285,7 +370,7 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
     double *Rs = out->work, *Y = Rs + MAX_N * MAX_N, *V = Y + MAX_N * MAX_N, *X = V + nv * n1;
     double *rowsG = X + nv * n1, *rowsg = rowsG + (size_t)(m + 2 * n) * n;
     double *A = rowsg + m + 2 * n, *b = A + (size_t)(m + 2 * n + 1) * n1;
-    double *x = b + m + 2 * n + 1, *y = x + n1, *slack = y + m + 2 * n + 1, *mwork = slack + m + 2 * n;
+    double *x = b + m + 2 * n + 1, *y = x + n1, *slack = y + m + 2 * n + 1;
     int *kind = out->iwork, *index = kind + m + 2 * n, *rows = index + m + 2 * n, *grp = rows + m + 2 * n;
     /* QR of M_A', and the rank test on R's diagonal */
     double dmin = INFINITY, dmax = 0.0;
@@ -502,8 +587,8 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
     }
     for (int r = 0; r < reps; r++) out->keep[r] = 1;
     int lps = 0;
-    int stop = minimal_rows(reps, n, G, g, out->center, rows, implied, undecided, 0, out->bound, out->keep,
-                            pb->redundancy, pb->feasibility, &lps, mwork);
+    int stop = minimal_rows(reps, n, G, g, out->center, rows, implied, undecided, 0, out->bound, out->keep, 1,
+                            pb->redundancy, pb->feasibility, &lps);
     out->lps += lps;
     return stop < undecided ? REGION_ROW : REGION_OK;
 }

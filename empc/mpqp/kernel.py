@@ -28,7 +28,8 @@ class Kernel:
         lib = ctypes.CDLL(path)
         self._minimal_rows = lib.minimal_rows
         self._minimal_rows.restype = _INT
-        self._minimal_rows.argtypes = [_INT, _INT] + [_POINTER] * 9 + [_DOUBLE, _DOUBLE, _POINTER, _POINTER]
+        self._minimal_rows.argtypes = [_INT, _INT] + [_POINTER] * 5 + [_INT, _INT] + [_POINTER] * 2 + \
+            [_INT, _DOUBLE, _DOUBLE, _POINTER]
         self._lp_max = lib.lp_max
         self._lp_max.restype = _INT
         self._lp_max.argtypes = [_INT, _INT] + [_POINTER] * 5 + [_INT, _DOUBLE]
@@ -48,17 +49,17 @@ class Kernel:
         self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER, _POINTER] + \
             [_DOUBLE] * 5 + [_POINTER]
 
-    def minimal_rows(self, G, g, center, rows, implied, start, bound, keep):
-        """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c): updates
-        ``bound`` (float64) and ``keep`` (uint8) in place; returns (position of the first row left
-        undecided or len(rows), LPs solved). G, g, center, rows (intc), implied (uint8) contiguous."""
+    def minimal_rows(self, G, g, center, rows, implied, start, bound, keep, in_box):
+        """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c; ``in_box``:
+        the set lies in [-1, 1]^n): updates ``bound`` (float64) and ``keep`` (uint8) in place; returns
+        (position of the first row left undecided or len(rows), LPs solved). G, g, center, rows
+        (intc), implied (uint8) contiguous."""
         m, n = G.shape
-        lps = np.zeros(1, dtype=np.intc)
-        work = np.empty(m + n)
+        lps = ctypes.c_int(0)
         stop = self._minimal_rows(m, n, G.ctypes.data, g.ctypes.data, center.ctypes.data, rows.ctypes.data,
                                   implied.ctypes.data, len(rows), start, bound.ctypes.data, keep.ctypes.data,
-                                  tol.REDUNDANCY, tol.LP, lps.ctypes.data, work.ctypes.data)
-        return stop, int(lps[0])
+                                  int(in_box), tol.REDUNDANCY, tol.LP, ctypes.addressof(lps))
+        return stop, lps.value
 
     def facet_ball(self, G, g, f, E, e):
         """The radius of the largest ball in {G_i x <= g_i, i != f; E x <= e} within G_f x = g_f, capped at

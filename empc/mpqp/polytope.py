@@ -349,7 +349,7 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
         rows, implied, start = undecided.astype(np.intc), implied.astype(np.uint8), 0
         center = np.ascontiguousarray(center, dtype=float)
         while start < len(rows):
-            stop, lps = KERNEL.minimal_rows(G, g, center, rows, implied, start, bound, keep)
+            stop, lps = KERNEL.minimal_rows(G, g, center, rows, implied, start, bound, keep, in_box)
             lp.count += lps
             if stop < len(rows):              # neither proved: HiGHS decides, then the kernel goes on
                 _decide_exact(lp, G, g, int(rows[stop]), bound, keep)
