@@ -313,7 +313,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
  * the region {lambda >= 0, M_N v(t) <= d_N + D_N t, |t| <= 1} (Bemporad et al. 2002, Thm. 2) in minimal
  * form, with its Chebyshev ball; z(t) = L^{-T} v(t) - H^{-1}(f + F t). */
 
-#define REGION_OK 0              /* region in out: its facets keep[r] = 1 among the reps */
+#define REGION_OK 0              /* region in out: its facets (Gf, ...), keep[r] = 1 among the reps */
 #define REGION_REJECTED 1        /* dependent, empty or lower-dimensional */
 #define REGION_WEAK 2            /* an identically zero multiplier: out->weak, the caller drops it */
 #define REGION_BALL 3            /* the Chebyshev LP not decided here: the caller finishes from the reps */
@@ -329,12 +329,15 @@ typedef struct {
 } Problem;
 
 typedef struct {
-    int k, reps, weak, lps;
+    int k, reps, weak, lps, facets;
     double radius;
     double *Qt, *W, *lam, *Kz, *kz;     /* Q' and R^{-1} Q' (k x nv), lambda (k x (n+1)), the law */
     double *G, *g, *center, *bound;     /* reps (rows of the region, one per hyperplane), in g order */
     int *start, *kind, *index;          /* reps' tags: rows start[r] .. start[r+1]-1 of kind, index */
     unsigned char *keep;                /* facets among the reps */
+    double *Gf, *gf, *alpha;            /* the facets, in the reps' order; alpha (k each): see below */
+    int *fstart, *fkind, *findex;       /* the facets' tags, as start, kind, index */
+    unsigned char *outside;             /* a facet of one tag j, entering: M_j outside the span of M_A' */
     double *work;                       /* region_work(m, nv, n) doubles */
     int *iwork;                         /* 4 (m + 2n) ints */
 } Region;
@@ -590,7 +593,40 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
     int stop = minimal_rows(reps, n, G, g, out->center, rows, implied, undecided, 0, out->bound, out->keep, 1,
                             pb->redundancy, pb->feasibility, &lps);
     out->lps += lps;
-    return stop < undecided ? REGION_ROW : REGION_OK;
+    if (stop < undecided) return REGION_ROW;
+    /* the facets, compact; for one of a single constraint j entering (empc.mpqp.solver._Candidate.span):
+     * whether M_j lies outside the span of M_A' (residual M_j - Q Q'M_j), else alpha = R^{-1} Q' M_j */
+    int nf = 0;
+    members = 0;
+    for (int r = 0; r < reps; r++) {
+        if (!out->keep[r]) continue;
+        memcpy(out->Gf + (size_t)nf * n, G + (size_t)r * n, (size_t)n * sizeof(double));
+        out->gf[nf] = g[r];
+        out->fstart[nf] = members;
+        for (int q = out->start[r]; q < out->start[r + 1]; q++) {
+            out->fkind[members] = out->kind[q];
+            out->findex[members++] = out->index[q];
+        }
+        double *alpha = out->alpha + (size_t)nf * k;
+        out->outside[nf] = 0;
+        memset(alpha, 0, (size_t)k * sizeof(double));
+        if (out->start[r + 1] - out->start[r] == 1 && out->kind[out->start[r]] == KIND_PRIMAL) {
+            const double *Mj = pb->M + (size_t)out->index[out->start[r]] * nv;
+            double residual[MAX_N];
+            memcpy(residual, Mj, (size_t)nv * sizeof(double));
+            for (int j = 0; j < k; j++) {
+                const double *q = out->Qt + (size_t)j * nv;
+                double beta = dot(nv, q, Mj);
+                for (int l = 0; l < nv; l++) residual[l] -= beta * q[l];
+                alpha[j] = dot(nv, out->W + (size_t)j * nv, Mj);
+            }
+            out->outside[nf] = sqrt(dot(nv, residual, residual)) > pb->rank;
+        }
+        nf++;
+    }
+    out->fstart[nf] = members;
+    out->facets = nf;
+    return REGION_OK;
 }
 
 /* The radius of the largest ball in {G_i x <= g_i, i != f; E x <= e} within the hyperplane G_f x = g_f

@@ -107,9 +107,10 @@ class _Problem(ctypes.Structure):
 
 
 class _Region(ctypes.Structure):
-    _fields_ = [(name, _INT) for name in ("k", "reps", "weak", "lps")] + [("radius", _DOUBLE)] + \
+    _fields_ = [(name, _INT) for name in ("k", "reps", "weak", "lps", "facets")] + [("radius", _DOUBLE)] + \
                [(name, _POINTER) for name in ("Qt", "W", "lam", "Kz", "kz", "G", "g", "center", "bound", "start",
-                                              "kind", "index", "keep", "work", "iwork")]
+                                              "kind", "index", "keep", "Gf", "gf", "alpha", "fstart", "fkind",
+                                              "findex", "outside", "work", "iwork")]
 
 
 class RegionKernel:
@@ -131,10 +132,14 @@ class RegionKernel:
         self.center, self.bound = np.empty(n), np.empty(P)
         self.start, self.kind, self.index = np.empty(P + 1, np.intc), np.empty(P, np.intc), np.empty(P, np.intc)
         self.keep = np.empty(P, np.uint8)
+        self.Gf, self.gf, self.alpha = np.empty((P, n)), np.empty(P), np.empty(P * nv)
+        self.fstart, self.fkind, self.findex = np.empty(P + 1, np.intc), np.empty(P, np.intc), np.empty(P, np.intc)
+        self.outside = np.empty(P, np.uint8)
         self._work, self._iwork = np.empty(kernel.region_work(m, nv, n)), np.empty(4 * P, np.intc)
-        self.out = _Region(0, 0, 0, 0, 0.0, *(a.ctypes.data for a in (
+        self.out = _Region(0, 0, 0, 0, 0, 0.0, *(a.ctypes.data for a in (
             self.Qt, self.W, self.lam, self.Kz, self.kz, self.G, self.g, self.center, self.bound, self.start,
-            self.kind, self.index, self.keep, self._work, self._iwork)))
+            self.kind, self.index, self.keep, self.Gf, self.gf, self.alpha, self.fstart, self.fkind, self.findex,
+            self.outside, self._work, self._iwork)))
         self._key = np.empty(m, np.intc)
         self._pointers = ctypes.addressof(self.problem), self._key.ctypes.data, ctypes.addressof(self.out)
         self.nv, self.n = nv, n

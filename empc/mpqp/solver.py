@@ -158,7 +158,8 @@ class _Enumerator:
                 self.rejected.add(key)
                 return None
             if isinstance(result, _Candidate):
-                result.span(self.M)
+                if result.outside is None:
+                    result.span(self.M)
                 return result
             active = [i for i in key if i != result]      # weakly active everywhere: dropped
 
@@ -201,23 +202,28 @@ class _Enumerator:
             return None
         if status == REGION_WEAK:
             return out.weak
-        G, g = kernel.G[:out.reps], kernel.g[:out.reps]
-        if status == REGION_BALL:
-            center, radius = chebyshev(self.lp, G, g)
-            if center is None or radius < tol.MIN_RADIUS:
-                return None
-        else:
-            center, radius = kernel.center.copy(), out.radius
-        facets = kernel.keep[:out.reps].nonzero()[0] if status == REGION_OK else \
-            minimal_form(self.lp, G, g, center, in_box=True)
-        start = kernel.start[:out.reps + 1].tolist()
-        tagged = list(zip(kernel.kind[:start[-1]].tolist(), kernel.index[:start[-1]].tolist()))
-        tags = [tuple(tagged[start[f]:start[f + 1]]) for f in facets.tolist()]
         k, nv, n1 = len(key), kernel.nv, kernel.n + 1
         basis = kernel.Qt[:k * nv].reshape(k, nv).copy(), kernel.W[:k * nv].reshape(k, nv).copy()
         lam = kernel.lam[:k * n1].reshape(k, n1).copy()
-        return _Candidate(key, G[facets], g[facets], tags, lam, basis, kernel.Kz.copy(), kernel.kz.copy(),
-                          center, radius)
+        if status == REGION_OK:                         # the facets, compact, with their steps
+            nf = out.facets
+            G, g, center, radius = kernel.Gf[:nf].copy(), kernel.gf[:nf].copy(), kernel.center.copy(), out.radius
+            tags = _tags(kernel.fstart[:nf + 1], kernel.fkind, kernel.findex, range(nf))
+        else:                                           # the ball or a row by the Python, from the reps
+            G, g = kernel.G[:out.reps], kernel.g[:out.reps]
+            if status == REGION_BALL:
+                center, radius = chebyshev(self.lp, G, g)
+                if center is None or radius < tol.MIN_RADIUS:
+                    return None
+            else:
+                center, radius = kernel.center.copy(), out.radius
+            facets = minimal_form(self.lp, G, g, center, in_box=True)
+            tags = _tags(kernel.start[:out.reps + 1], kernel.kind, kernel.index, facets.tolist())
+            G, g = G[facets], g[facets]
+        cand = _Candidate(key, G, g, tags, lam, basis, kernel.Kz.copy(), kernel.kz.copy(), center, radius)
+        if status == REGION_OK:
+            cand.outside, cand.alpha = kernel.outside[:len(g)].tolist(), kernel.alpha[:len(g) * k].reshape(len(g), k).copy()
+        return cand
 
     def _rows(self, key):
         """Half-spaces of the region of ``key`` (unnormalised), its multipliers, (Q', R^{-1} Q') of
@@ -572,6 +578,14 @@ class _Enumerator:
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
                  "rejected_active_sets": len(self.rejected), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
+
+
+def _tags(start, kind, index, rows):
+    """The tags (kind, index) of ``rows`` from the kernel's compressed lists (row r's at
+    start[r]:start[r + 1])."""
+    start = start.tolist()
+    tagged = list(zip(kind[:start[-1]].tolist(), index[:start[-1]].tolist()))
+    return [tuple(tagged[start[r]:start[r + 1]]) for r in rows]
 
 
 def _qr(A):
