@@ -361,7 +361,7 @@ const int max_n = MAX_N;
 int region_work(int m, int nv, int n)
 {
     int P = m + 2 * n, n1 = n + 1;
-    return 2 * MAX_N * MAX_N + 2 * nv * n1 + P * n + P + (P + 1) * n1 + (P + 1) + n1 + (P + 1) + P;
+    return 2 * MAX_N * MAX_N + 2 * nv * n1 + P * n + P + (P + 1) * n1 + (P + 1) + n1 + (P + 1) + P + P * P;
 }
 
 int critical_region(const Problem *pb, const int *key, int k, Region *out)
@@ -373,7 +373,7 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
     double *Rs = out->work, *Y = Rs + MAX_N * MAX_N, *V = Y + MAX_N * MAX_N, *X = V + nv * n1;
     double *rowsG = X + nv * n1, *rowsg = rowsG + (size_t)(m + 2 * n) * n;
     double *A = rowsg + m + 2 * n, *b = A + (size_t)(m + 2 * n + 1) * n1;
-    double *x = b + m + 2 * n + 1, *y = x + n1, *slack = y + m + 2 * n + 1;
+    double *x = b + m + 2 * n + 1, *y = x + n1, *slack = y + m + 2 * n + 1, *gram = slack + m + 2 * n;
     int *kind = out->iwork, *index = kind + m + 2 * n, *rows = index + m + 2 * n, *grp = rows + m + 2 * n;
     /* QR of M_A', and the rank test on R's diagonal */
     double dmin = INFINITY, dmax = 0.0;
@@ -552,14 +552,16 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         out->keep[r] = 0;
         out->bound[r] = g[r];
     }
+    for (int i = 0; i < reps; i++)              /* G G', once for the rays and the box test */
+        for (int j = i; j < reps; j++)
+            gram[(size_t)i * reps + j] = gram[(size_t)j * reps + i] = dot(n, G + (size_t)i * n, G + (size_t)j * n);
     for (int i = 0; i < reps; i++) {
-        const double *Gi = G + (size_t)i * n;
         double first = INFINITY, second = INFINITY;
         int hit = 0;
         for (int j = 0; j < reps; j++) {
-            double gram = dot(n, G + (size_t)j * n, Gi);
-            if (gram <= 1e-12) continue;
-            double h = slack[j] / gram;
+            double gram_ji = gram[(size_t)i * reps + j];
+            if (gram_ji <= 1e-12) continue;
+            double h = slack[j] / gram_ji;
             if (h < first) {
                 second = first, first = h, hit = j;
             } else if (h < second) {
@@ -577,8 +579,8 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         double best = -INFINITY;
         int j = -1;
         for (int l = 0; l < reps; l++) {
-            double gram = l == i ? -INFINITY : dot(n, G + (size_t)l * n, Gi);
-            if (gram > best) best = gram, j = l;
+            double aligned = l == i ? -INFINITY : gram[(size_t)i * reps + l];
+            if (aligned > best) best = aligned, j = l;
         }
         double mu = fmax(best, 0.0), bound = 0.0;
         if (j >= 0) {
