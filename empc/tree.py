@@ -723,7 +723,7 @@ class _Builder:
             G, h = _cell(self.Gb, self.hb, path)
             for k in doubtful:
                 r = S[k]
-                W[k], rho[k] = self._ball(np.vstack([self.G[r], G]), np.concatenate([self.h[r], h]))
+                W[k], rho[k] = self._ball(np.vstack([self.G[r], G]), np.concatenate([self.h[r], h]), W[k])
         keep = np.flatnonzero(rho > tol.REDUNDANCY)
         return S[keep], W[keep], rho[keep], [V[k] for k in keep]
 
@@ -742,7 +742,7 @@ class _Builder:
                 G, h = np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc])
                 facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
                 facet[len(h) - fresh:] |= cut
-                centre, radius = self._ball(G[facet], h[facet])
+                centre, radius = self._ball(G[facet], h[facet], W[k])
                 if radius > rho[k]:
                     W[k], rho[k] = centre, radius
                 try:
@@ -751,15 +751,19 @@ class _Builder:
                     self.inexact.add(int(r))
         return W, rho, V
 
-    def _ball(self, G, h):
+    def _ball(self, G, h, t0):
         """The largest ball in {G t <= h} (unit-norm rows): centre and radius, capped at 1, negative by
-        how much the set is empty. DAQP decides clear cases, HiGHS those within _LP_DOUBT of 0."""
+        how much the set is empty. The LP starts from t0 (with the radius its least slack, a feasible
+        point): the compiled kernel solves it there when built (an exact vertex), else DAQP; HiGHS
+        decides radii within _LP_DOUBT of 0."""
         n = G.shape[1]
-        c = -np.eye(1, n + 1, n).ravel()
-        A = np.hstack([G, np.ones((len(G), 1))])
-        x = self.lp.solve(c, A, h, upper=1.0)
+        A = np.zeros((len(G) + 1, n + 1))        # rows G t + r <= h, and r <= 1
+        A[:-1, :n], A[:-1, n], A[-1, n] = G, 1.0, 1.0
+        b = np.append(h, 1.0)
+        c = -A[-1]
+        x = self.lp.solve(c, A, b, start=np.append(t0, min(1.0, np.min(h - G @ t0))))
         if x is None or abs(x[n]) < _LP_DOUBT:
-            x = self.lp.solve(c, A, h, upper=1.0, exact=True)
+            x = self.lp.solve(c, A, b, exact=True)
         return (np.zeros(n), -np.inf) if x is None else (x[:n], float(x[n]))
 
     # -- splits ------------------------------------------------------------------------------------
