@@ -161,10 +161,15 @@ def ppopt_partition(problem, solution):
     return Partition(problem, regions, feasible_set=box)
 
 
+#: empc's region budget here: the timeout bounds the enumeration, not the default max_regions = 100,000
+#: (pop_mpqp1_002 and _024 have more than that and reach it within 100 s).
+MAX_REGIONS = 10_000_000
+
+
 def enumerate_with(tool, problem):
     """One tool's enumeration, the call the benchmark times: an empc Partition or a PPOPT Solution."""
     if tool == "empc":
-        return solve_mpqp(problem)
+        return solve_mpqp(problem, max_regions=MAX_REGIONS)
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp as ppopt_solve
 
     with one_blas_thread():
