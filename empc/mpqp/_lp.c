@@ -163,18 +163,16 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
     return status;
 }
 
-/* The first row the ray from c along d meets, if it meets it alone (by 1e-9 relative in the ray's
- * parameter, as the rays of empc.mpqp.polytope.minimal_form), among the rows of finite bound; else -1.
- * slack[j] = g_j - G_j c. */
-static int first_hit(int m, int n, const double *G, const double *slack, const double *bound, const double *d)
+/* The first row a ray from c meets, if it meets it alone (by 1e-9 relative in the ray's parameter), else
+ * -1: the ray c + t d meets row j at t = slack[j] / rate[j] (slack[j] = g_j - G_j c, rate[j] = G_j d) if
+ * rate[j] > 1e-12; rows of infinite bound (switched off) are passed by. */
+static int first_alone(int m, const double *slack, const double *rate, const double *bound)
 {
     double first = INFINITY, second = INFINITY;
     int hit = -1;
     for (int j = 0; j < m; j++) {
-        if (isinf(bound[j])) continue;
-        double gd = dot(n, G + (size_t)j * n, d);
-        if (gd <= 1e-12) continue;
-        double t = slack[j] / gd;
+        if (isinf(bound[j]) || rate[j] <= 1e-12) continue;
+        double t = slack[j] / rate[j];
         if (t < first) {
             second = first, first = t, hit = j;
         } else if (t < second) {
@@ -199,7 +197,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                  int in_box, double redundancy, double feasibility, int *lps)
 {
     const int size = m + 2 * n;
-    double *A = malloc(((size_t)size * n + 3 * (size_t)size + m + 2 * (size_t)n) * sizeof(double));
+    double *A = malloc(((size_t)size * n + 3 * (size_t)size + 2 * (size_t)m + 2 * (size_t)n) * sizeof(double));
     unsigned char *facet = malloc((size_t)m);
     int *at = malloc((size_t)size * sizeof(int));
     if (A == NULL || facet == NULL || at == NULL) {
@@ -208,7 +206,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
         free(at);
         return start;
     }
-    double *b = A + (size_t)size * n, *y = b + size, *slack = y + size, *x = slack + m, *d = x + n;
+    double *b = A + (size_t)size * n, *y = b + size, *slack = y + size, *x = slack + m, *d = x + n, *rate = d + n;
     for (int j = 0; j < m; j++) {
         facet[j] = keep[j];
         slack[j] = g[j] - dot(n, G + (size_t)j * n, center);
@@ -263,8 +261,10 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                     result = n_rows;
                     break;
                 }
-                for (int l = 0; l < n; l++) d[l] = x[l] - center[l];
-                int hit = all ? -1 : first_hit(m, n, G, slack, bound, d);
+                int hit = -1;                         /* the ray from the centre towards x */
+                for (int l = 0; l < n && !all; l++) d[l] = x[l] - center[l];
+                for (int j = 0; j < m && !all; j++) rate[j] = dot(n, G + (size_t)j * n, d);
+                if (!all) hit = first_alone(m, slack, rate, bound);
                 if (hit == i) {
                     keep[i] = facet[i] = 1;
                     bound[i] = g[i];
@@ -556,19 +556,8 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         for (int j = i; j < reps; j++)
             gram[(size_t)i * reps + j] = gram[(size_t)j * reps + i] = dot(n, G + (size_t)i * n, G + (size_t)j * n);
     for (int i = 0; i < reps; i++) {
-        double first = INFINITY, second = INFINITY;
-        int hit = 0;
-        for (int j = 0; j < reps; j++) {
-            double gram_ji = gram[(size_t)i * reps + j];
-            if (gram_ji <= 1e-12) continue;
-            double h = slack[j] / gram_ji;
-            if (h < first) {
-                second = first, first = h, hit = j;
-            } else if (h < second) {
-                second = h;
-            }
-        }
-        if (isfinite(first) && (reps == 1 || second - first > 1e-9 * (1.0 + fabs(first)))) out->keep[hit] = 1;
+        int hit = first_alone(reps, slack, gram + (size_t)i * reps, out->bound);
+        if (hit >= 0) out->keep[hit] = 1;
     }
     /* the rest: implied by the box and the most aligned row (see _implied_in_box), else an LP each */
     unsigned char *implied = (unsigned char *)y;
