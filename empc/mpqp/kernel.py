@@ -1,11 +1,11 @@
 """The enumerator's compiled kernel (``_lp.c``), called through ctypes: a critical region in one call
-(:class:`RegionKernel`), the minimal form's LP loop and single LPs from a feasible point (Chebyshev
-balls).
+(:class:`RegionKernel`), the ratio test's pieces of a facet, the minimal form's LP loop and single LPs
+from a feasible point (Chebyshev balls).
 
 ``_lp`` is an optional extension module, built by ``pip install`` where a C compiler is available;
-without it :data:`KERNEL` is None and :mod:`empc.mpqp.polytope` solves these LPs one by one with DAQP
-from Python: the same decisions (the same regions, facets and laws), at 4-6x the time per LP (~40 us
-with the Python around each call, against 6-10 us in the loop in C, at 7 parameters).
+without it :data:`KERNEL` is None and the enumerator computes each region in Python, its LPs one by one
+with DAQP (:mod:`empc.mpqp.polytope`): the same regions, facets and laws, at 2-5x the time on POP mpQP1
+problems of 60-1,047 regions.
 """
 
 from __future__ import annotations
@@ -46,8 +46,8 @@ class Kernel:
             [_DOUBLE] * 4 + [_POINTER]
         self._exchange_pieces = lib.exchange_pieces
         self._exchange_pieces.restype = _INT
-        self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER, _POINTER] + \
-            [_DOUBLE] * 5 + [_POINTER]
+        self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER,
+                                          _POINTER] + [_DOUBLE] * 5 + [_POINTER]
 
     def minimal_rows(self, G, g, center, rows, implied, start, bound, keep, in_box):
         """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c; ``in_box``:
@@ -64,7 +64,8 @@ class Kernel:
     def facet_ball(self, G, g, f, E, e):
         """The radius of the largest ball in {G_i x <= g_i, i != f; E x <= e} within G_f x = g_f, capped at
         1 (unit-norm rows, contiguous float64): (status, radius), status 0 decided, 1 empty, 2 not
-        decided here (the caller solves the LP)."""
+        decided here (the caller solves the LP). The C calls it from exchange_pieces; this is its
+        handle for tests."""
         m, n = G.shape
         radius = ctypes.c_double(np.nan)
         status = self._facet_ball(m, n, G.ctypes.data, g.ctypes.data, f, len(e), E.ctypes.data, e.ctypes.data,
@@ -95,10 +96,12 @@ class Kernel:
         return status, y
 
 
-#: critical_region's statuses: the region (facets among the reps), none (dependent, empty or
-#: lower-dimensional), an identically zero multiplier to drop, and two the caller finishes in Python: the
-#: Chebyshev ball (from the reps) or a row of the minimal form (from the ball).
+#: critical_region's statuses: the region (its facets compact, with their steps), none (dependent,
+#: empty or lower-dimensional), an identically zero multiplier to drop, and two the caller finishes in
+#: Python: the Chebyshev ball (from the reps) or a row of the minimal form (from the ball).
 REGION_OK, REGION_REJECTED, REGION_WEAK, REGION_BALL, REGION_ROW = range(5)
+
+
 class _Problem(ctypes.Structure):
     _fields_ = [("m", _INT), ("nv", _INT), ("n", _INT)] + [(name, _POINTER) for name in
                                                           ("M", "dD", "L", "HinvF", "Hinvf", "usable")] + \

@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import functools
 import itertools
-from bisect import bisect_left, bisect_right
 import sys
 import time
+from bisect import bisect_left, bisect_right
 from collections import deque
 
 import numpy as np
@@ -222,7 +222,8 @@ class _Enumerator:
             G, g = G[facets], g[facets]
         cand = _Candidate(key, G, g, tags, lam, basis, kernel.Kz.copy(), kernel.kz.copy(), center, radius)
         if status == REGION_OK:
-            cand.outside, cand.alpha = kernel.outside[:len(g)].tolist(), kernel.alpha[:len(g) * k].reshape(len(g), k).copy()
+            cand.outside = kernel.outside[:len(g)].tolist()
+            cand.alpha = kernel.alpha[:len(g) * k].reshape(len(g), k).copy()
         return cand
 
     def _rows(self, key):
