@@ -163,6 +163,34 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
     return status;
 }
 
+/* A Chebyshev ball's LP: max r s.t. [G_i, |G_i|] [t; r] <= b_i, the rows (of n1 = n + 1) already in A and
+ * b, and r <= cap (added as row rows), from the feasible [t; r] in x. Returns 0 with *radius decided
+ * (at least 1e3 min_radius, or proved below min_radius / 2 by the multipliers in y, as
+ * empc.mpqp.polytope._proves_bound's first test), or 2 when not decided here (a stopped LP, a point off
+ * a row by 1e-8, no proof). A and b hold rows + 1 rows, y rows + 1 entries. */
+static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y, double cap, double min_radius,
+                   double *radius)
+{
+    double *top = A + (size_t)rows * n1;
+    memset(top, 0, (size_t)n1 * sizeof(double));
+    top[n1 - 1] = 1.0;
+    b[rows] = cap;
+    int lp = lp_max(rows + 1, n1, A, b, top, x, y, 50 * (rows + 1 + n1), INFINITY);
+    for (int r = 0; r <= rows && lp == LP_OPTIMAL; r++)
+        if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-8) lp = LP_DEPENDENT;
+    if (lp != LP_OPTIMAL) return 2;
+    *radius = x[n1 - 1];
+    if (*radius >= 1e3 * min_radius) return 0;
+    double yb = 0.0, residual = 0.0;
+    for (int r = 0; r <= rows; r++) yb += y[r] * b[r];
+    for (int c = 0; c < n1; c++) {
+        double s = -top[c];
+        for (int r = 0; r <= rows; r++) s += y[r] * A[(size_t)r * n1 + c];
+        residual += fabs(s);
+    }
+    return residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * min_radius ? 0 : 2;
+}
+
 /* The first row a ray from c meets, if it meets it alone (by 1e-9 relative in the ray's parameter), else
  * -1: the ray c + t d meets row j at t = slack[j] / rate[j] (slack[j] = g_j - G_j c, rate[j] = G_j d) if
  * rate[j] > 1e-12; rows of infinite bound (switched off) are passed by. */
@@ -329,10 +357,10 @@ typedef struct {
 } Problem;
 
 typedef struct {
-    int k, reps, weak, lps, facets;
+    int reps, weak, lps, facets;
     double radius;
     double *Qt, *W, *lam, *Kz, *kz;     /* Q' and R^{-1} Q' (k x nv), lambda (k x (n+1)), the law */
-    double *G, *g, *center, *bound;     /* reps (rows of the region, one per hyperplane), in g order */
+    double *G, *g, *center, *bound;     /* reps: the region's rows, one per hyperplane (group_parallel's order) */
     int *start, *kind, *index;          /* reps' tags: rows start[r] .. start[r+1]-1 of kind, index */
     unsigned char *keep;                /* facets among the reps */
     double *Gf, *gf, *alpha;            /* the facets, in the reps' order; alpha (k each): see below */
@@ -368,7 +396,6 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
 {
     const int m = pb->m, nv = pb->nv, n = pb->n, n1 = n + 1;
     if (k > nv || nv > MAX_N || n1 > MAX_N) return REGION_REJECTED;
-    out->k = k;
     out->lps = 0;
     double *Rs = out->work, *Y = Rs + MAX_N * MAX_N, *V = Y + MAX_N * MAX_N, *X = V + nv * n1;
     double *rowsG = X + nv * n1, *rowsg = rowsG + (size_t)(m + 2 * n) * n;
@@ -524,28 +551,12 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         b[r] = g[r];
         x[n] = fmin(x[n], g[r] / w);
     }
-    double *top = A + (size_t)reps * n1;
-    memset(top, 0, (size_t)n1 * sizeof(double));
-    top[n] = 1.0;
-    b[reps] = 1.0;
+    double radius = -INFINITY;
     out->lps++;
-    int status = lp_max(reps + 1, n1, A, b, top, x, y, 50 * (reps + 1 + n1), INFINITY);
-    for (int r = 0; r <= reps && status == LP_OPTIMAL; r++)
-        if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-8) status = LP_DEPENDENT;
-    if (status != LP_OPTIMAL) return REGION_BALL;
-    out->radius = x[n];
+    if (ball_lp(reps, n1, A, b, x, y, 1.0, pb->min_radius, &radius) != 0) return REGION_BALL;
+    if (radius < 1e3 * pb->min_radius) return REGION_REJECTED;     /* proved below MIN_RADIUS / 2 */
+    out->radius = radius;
     memcpy(out->center, x, (size_t)n * sizeof(double));
-    if (x[n] < 1e3 * pb->min_radius) {
-        /* the multipliers' bound on r (see _proves_bound): rejected if it is below MIN_RADIUS / 2 */
-        double yb = 0.0, residual = 0.0;
-        for (int r = 0; r <= reps; r++) yb += y[r] * b[r];
-        for (int c = 0; c < n1; c++) {
-            double s = -top[c];
-            for (int r = 0; r <= reps; r++) s += y[r] * A[(size_t)r * n1 + c];
-            residual += fabs(s);
-        }
-        return residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * pb->min_radius ? REGION_REJECTED : REGION_BALL;
-    }
     /* minimal form: rays from the centre along each normal; the first row a ray meets alone is a facet */
     for (int r = 0; r < reps; r++) {
         slack[r] = g[r] - dot(n, G + (size_t)r * n, x);
@@ -630,7 +641,7 @@ int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, co
                double cap, double zero_row, double feasibility, double min_radius, double *radius)
 {
     const double *a = G + (size_t)f * n;
-    int k = n - 1, k1 = n, rows = 0, status = 2;
+    int k = n - 1, k1 = n, rows = 0;
     if (n < 1 || n > MAX_N) return 2;
     double v[MAX_N], x0[MAX_N], norm = sqrt(dot(n, a, a));
     for (int l = 0; l < n; l++) v[l] = a[l] / norm, x0[l] = g[f] / norm * v[l];
@@ -662,29 +673,8 @@ int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, co
         free(A);
         return 0;
     }
-    double *top = A + (size_t)rows * k1;
-    memset(top, 0, (size_t)k1 * sizeof(double));
     memset(x, 0, (size_t)k * sizeof(double));
-    top[k] = 1.0;
-    b[rows] = cap;
-    int lp = lp_max(rows + 1, k1, A, b, top, x, y, 50 * (rows + 1 + k1), INFINITY);
-    for (int r = 0; r <= rows && lp == LP_OPTIMAL; r++)
-        if (dot(k1, A + (size_t)r * k1, x) - b[r] > 1e-8) lp = LP_DEPENDENT;
-    if (lp == LP_OPTIMAL) {
-        *radius = x[k];
-        if (x[k] >= 1e3 * min_radius) {
-            status = 0;
-        } else {                  /* the multipliers' bound on r (as _proves_bound's first test) */
-            double yb = 0.0, residual = 0.0;
-            for (int r = 0; r <= rows; r++) yb += y[r] * b[r];
-            for (int c = 0; c < k1; c++) {
-                double s = -top[c];
-                for (int r = 0; r <= rows; r++) s += y[r] * A[(size_t)r * k1 + c];
-                residual += fabs(s);
-            }
-            status = residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * min_radius ? 0 : 2;
-        }
-    }
+    int status = ball_lp(rows, k1, A, b, x, y, cap, min_radius, radius);
     free(A);
     return status;
 }

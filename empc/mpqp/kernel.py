@@ -110,7 +110,7 @@ class _Problem(ctypes.Structure):
 
 
 class _Region(ctypes.Structure):
-    _fields_ = [(name, _INT) for name in ("k", "reps", "weak", "lps", "facets")] + [("radius", _DOUBLE)] + \
+    _fields_ = [(name, _INT) for name in ("reps", "weak", "lps", "facets")] + [("radius", _DOUBLE)] + \
                [(name, _POINTER) for name in ("Qt", "W", "lam", "Kz", "kz", "G", "g", "center", "bound", "start",
                                               "kind", "index", "keep", "Gf", "gf", "alpha", "fstart", "fkind",
                                               "findex", "outside", "work", "iwork")]
@@ -139,7 +139,7 @@ class RegionKernel:
         self.fstart, self.fkind, self.findex = np.empty(P + 1, np.intc), np.empty(P, np.intc), np.empty(P, np.intc)
         self.outside = np.empty(P, np.uint8)
         self._work, self._iwork = np.empty(kernel.region_work(m, nv, n)), np.empty(4 * P, np.intc)
-        self.out = _Region(0, 0, 0, 0, 0, 0.0, *(a.ctypes.data for a in (
+        self.out = _Region(0, 0, 0, 0, 0.0, *(a.ctypes.data for a in (
             self.Qt, self.W, self.lam, self.Kz, self.kz, self.G, self.g, self.center, self.bound, self.start,
             self.kind, self.index, self.keep, self.Gf, self.gf, self.alpha, self.fstart, self.fkind, self.findex,
             self.outside, self._work, self._iwork)))

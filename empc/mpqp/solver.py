@@ -421,8 +421,10 @@ class _Enumerator:
             return steps if steps == "boundary" else steps[0]
         exchange, positive, alpha = steps
         ratios = cand.lam[positive] / alpha[positive, None]            # affine in t, one row per k
+
         def adjacent(key):          # computed already, with F's hyperplane as a facet
-            return (key in self.found or key in self.candidates) and self._adjacent(self._known_or_new(key), cand, f)
+            known = key in self.found or key in self.candidates
+            return known and self._adjacent(self._known_or_new(key), cand, f)
 
         if self.kernel is not None:
             keep, lps = polytope.KERNEL.exchange_pieces(cand.G, cand.g, f, cand.center, ratios,
