@@ -14,8 +14,9 @@ from scipy.spatial import cKDTree
 
 from empc.mpqp import polytope as polytope_module
 from empc.mpqp.kernel import KERNEL
-from empc.mpqp.polytope import (LPCounter, _close_pairs, _hyperplane_basis, _implied_in_box, chebyshev,
+from empc.mpqp.polytope import (LPCounter, _close_pairs, _implied_in_box, chebyshev, hyperplane_basis,
                                 minimal_form)
+from empc.mpqp.solver import piece_minus
 
 
 def unit_rows(rng, m, n):
@@ -49,7 +50,7 @@ def test_hyperplane_basis_is_orthonormal_and_spans_the_hyperplane(n):
     for sign in (1.0, -1.0):
         a = rng.standard_normal(n)
         a[0] = sign * abs(a[0])
-        x0, N = _hyperplane_basis(a, 0.3)
+        x0, N = hyperplane_basis(a, 0.3)
         assert N.shape == (n, n - 1)
         np.testing.assert_allclose(N.T @ N, np.eye(n - 1), atol=1e-14)
         np.testing.assert_allclose(a @ N, 0.0, atol=1e-14)
@@ -87,6 +88,39 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n, kernel):
         assert radius == pytest.approx(expected, abs=1e-7)
         assert G[f] @ centre == pytest.approx(offset, abs=1e-12)
         assert np.all(Gp @ centre <= gp + 1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_piece_minus_cuts_along_the_regions_facets_only(n):
+    """A facet piece P minus a region R (piece_minus, the enumerator's point-wise cover): each point of
+    P lies in R or in exactly one part (sampled away from the boundaries), and every part holds a
+    ball. A box strictly inside P, with rows beside it that pass nowhere near P, leaves one part per
+    box facet (2n); a region holding P leaves none, one that misses it leaves P whole."""
+    rng = np.random.default_rng(90 + n)
+    lp = LPCounter()
+    for trial in range(12):
+        A, b, _ = polytope(rng, 6, n)
+        C, c, _ = polytope(rng, 6, n)
+        C, c = C[:-2 * n], c[:-2 * n]                        # R without its box: it reaches beyond P
+        C, c = np.vstack([C, np.eye(n), -np.eye(n)]), np.concatenate([c, np.full(2 * n, 0.8)])
+        parts = piece_minus(lp, A, b, C, c)
+        for G, g in parts:
+            assert chebyshev(lp, G, g)[1] > 1e-9, trial
+        x = rng.uniform(-1, 1, (20000, n))
+        rows, offsets = np.vstack([A, C]), np.concatenate([b, c])
+        x = x[(x @ A.T <= b).all(axis=1) & (np.abs(x @ rows.T - offsets) > 1e-9).all(axis=1)]
+        in_region = (x @ C.T <= c).all(axis=1)
+        in_parts = sum((x @ G.T <= g).all(axis=1).astype(int) for G, g in parts)
+        assert len(x) > 100 and np.array_equal(in_region + in_parts, np.ones(len(x))), trial
+    box = np.vstack([np.eye(n), -np.eye(n)])
+    far = unit_rows(rng, 20, n)
+    C, c = np.vstack([box, far]), np.concatenate([np.full(2 * n, 0.1), np.full(20, 3.0)])
+    assert len(piece_minus(lp, box, np.ones(2 * n), C, c)) == 2 * n
+    assert piece_minus(lp, box, np.ones(2 * n), box, np.full(2 * n, 2.0)) == []
+    A, b = box, np.ones(2 * n)
+    beyond = np.concatenate([np.full(2 * n, 0.1)]) + 2.0 * np.concatenate([-np.ones(n), np.ones(n)])
+    (same,) = piece_minus(lp, A, b, box, beyond)             # the box about (3, ..., 3)
+    assert same[0] is A and same[1] is b
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5])

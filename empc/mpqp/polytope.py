@@ -252,7 +252,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
     """
     x0, N = None, None
     if E is not None:
-        x0, N = _hyperplane_basis(np.reshape(E, -1), float(np.reshape(e, -1)[0]))
+        x0, N = hyperplane_basis(np.reshape(E, -1), float(np.reshape(e, -1)[0]))
         g = g - G @ x0
         G = G @ N
     weights = row_norms(G)
@@ -281,7 +281,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
     return (w if N is None else x0 + N @ w), radius
 
 
-def _hyperplane_basis(a, offset):
+def hyperplane_basis(a, offset):
     """(x0, N) with {x : a'x = offset} = {x0 + N w}, N an orthonormal basis of a's complement: the
     columns but the first of the Householder reflection that maps e_1 to -sign(a_1) a / |a|."""
     norm = np.sqrt(a @ a)

@@ -481,17 +481,27 @@ class _Enumerator:
         """Cover facet f piece by piece: for each uncovered piece, the region just beyond its
         Chebyshev centre, then the piece minus that region. Returns the neighbours found. A piece
         without a ball of radius tol.COVERAGE is left, as the coverage certificate leaves it (on
-        pop_mpqp1_001 and _017 such slivers cost a quarter of the time, and most ended unresolved)."""
+        pop_mpqp1_001 and _017 such slivers cost a quarter of the time, and most ended unresolved).
+
+        The pieces live in the facet's hyperplane, on its coordinates w (x = x0 + N w), and a piece
+        minus a region is split only along the region's facets within it (:func:`piece_minus`):
+        splitting along all its rows made mostly empty parts, each an LP, where a facet has tens of
+        neighbours (most of the time of pop_mpqp1_007 and _061, 10^3-10^4 LPs per facet)."""
         normal, offset = cand.G[f], cand.g[f]
+        x0, N = polytope.hyperplane_basis(normal, offset)
         others = np.arange(len(cand.g)) != f
-        pieces = [(cand.G[others], cand.g[others])]
+        pieces = [_on_plane(cand.G[others], cand.g[others], x0, N)]
         found, seen = [], set()
         self.fallbacks += 1
         while pieces:
-            Gp, gp = pieces.pop()
-            center, radius = chebyshev(self.lp, Gp, gp, normal[None], np.array([offset]))
-            if center is None or radius < tol.COVERAGE:
+            piece = pieces.pop()
+            if piece is None:
                 continue
+            A, b = piece
+            w, radius = chebyshev(self.lp, A, b)
+            if w is None or radius < tol.COVERAGE:
+                continue
+            center = x0 + N @ w
             spot = tuple(np.round(center / tol.MIN_RADIUS).astype(np.int64))
             if spot in seen or len(seen) > _MAX_PIECES:    # no progress on this piece: give it up, say so
                 self.unresolved += 1
@@ -508,12 +518,9 @@ class _Enumerator:
             idx = self.add(nb)
             if idx not in found:
                 found.append(idx)
-            # What of the piece the neighbour does not cover: piece minus nb, one part per facet of nb.
-            keep = ~same_hyperplane(nb.G, nb.g, -normal, -offset)
-            Gn, gn = nb.G[keep], nb.g[keep]
-            for k in range(len(gn)):
-                pieces.append((np.vstack([Gp, Gn[:k], -Gn[k:k + 1]]),
-                               np.concatenate([gp, gn[:k], -gn[k:k + 1]])))
+            away = ~same_hyperplane(nb.G, nb.g, -normal, -offset)    # nb's facet on the plane is not one
+            on = _on_plane(nb.G[away], nb.g[away], x0, N)
+            pieces.extend([piece] if on is None else piece_minus(self.lp, A, b, *on))
         return tuple(found)
 
     def _feasible_depth(self, center, normal, cap=1e-3):
@@ -581,6 +588,32 @@ class _Enumerator:
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
                  "rejected_active_sets": len(self.rejected), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
+
+
+def _on_plane(G, g, x0, N):
+    """{G x <= g} on the hyperplane x = x0 + N w: unit-norm rows in w (rows parallel to the plane are
+    constant there and dropped), or None when one of those is violated (no point on the plane)."""
+    A, b = G @ N, g - G @ x0
+    normal = normalise(A, b)
+    return None if normal is None else normal[:2]
+
+
+def piece_minus(lp: LPCounter, A, b, C, c):
+    """The parts of the bounded {A w <= b} outside {C w <= c} (unit-norm rows), cut only along the
+    facets of the intersection that are C's (its minimal form): part k is {A w <= b, C_j w <= c_j for
+    the cuts j before k, C_k w >= c_k}, which holds a ball unless a row of A shares C_k's hyperplane
+    (then it is not made). C's other rows would give empty parts, most of them at facets with tens of
+    neighbours. If the two meet in no ball, the set is returned whole."""
+    rows, offsets = np.vstack([A, C]), np.concatenate([b, c])
+    groups = group_parallel(rows, offsets)
+    reps = np.array([grp[0] for grp in groups], dtype=int)
+    w, radius = chebyshev(lp, rows[reps], offsets[reps])
+    if w is None or radius < tol.MIN_RADIUS:
+        return [(A, b)]
+    cuts = [reps[k] - len(b) for k in minimal_form(lp, rows[reps], offsets[reps], w).tolist()
+            if all(r >= len(b) for r in groups[k][1])]
+    return [(np.vstack([A, C[cuts[:i]], -C[q:q + 1]]), np.concatenate([b, c[cuts[:i]], -c[q:q + 1]]))
+            for i, q in enumerate(cuts)]
 
 
 def _tags(start, kind, index, rows):
