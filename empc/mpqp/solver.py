@@ -81,8 +81,8 @@ class _Candidate:
     def facing(self, other: _Candidate, f) -> list[int]:
         """This region's facets on the hyperplane of facet f of ``other``, reversed: the test of
         :func:`~empc.mpqp.polytope.same_hyperplane`, offsets first (bisected in their sorted list, they
-        rule out all but a few), on Python floats (a crossing asks this twice; numpy's overhead per
-        call was most of it)."""
+        rule out all but a few), on Python floats (numpy's overhead per call was most of it). Symmetric:
+        a.facing(b, f) holds k when b.facing(a, k) holds f (but for rounding at the tolerance's edge)."""
         offset, close, normal = -other.offsets[f], SAME_CLOSE, other.G[f]
         rows = self._order[bisect_left(self._sorted, offset - close):bisect_right(self._sorted, offset + close)]
         return sorted(k for k in rows if _max(np.abs(self.G[k] + normal)) <= close)
@@ -376,8 +376,9 @@ class _Enumerator:
     def _reverse(self, r, cand: _Candidate, f, rows):
         """Resolve the facet of region r that faces facet f of cand (``rows``: r's facets there), when
         crossing it from r would give cand alone: r's facet has a single tag whose step (i leaving, or
-        j entering with one row to leave) leads to cand's active set, and cand has r's facet reversed.
-        :meth:`cross` from r would return (cand,), so r's side is written now and never crossed."""
+        j entering with one row to leave) leads to cand's active set (cand has r's facet reversed: the
+        test of :meth:`_Candidate.facing` is symmetric). :meth:`cross` from r would return (cand,), so
+        r's side is written now and never crossed."""
         nb = self.regions[r]
         if len(rows) != 1 or self.neighbours[r][rows[0]] or len(nb.tags[rows[0]]) != 1:
             return
@@ -390,13 +391,8 @@ class _Enumerator:
             keys = None if steps == "boundary" else steps[0]   # more than one: the ratio test decides
         else:
             return
-        if keys == [cand.active] and self._adjacent(cand, nb, back):
+        if keys == [cand.active]:
             self.neighbours[r][back] = (self.found[cand.active],)
-
-    @staticmethod
-    def _adjacent(nb, cand, f):
-        """Whether region nb (or None) has facet f of cand, reversed, among its facets."""
-        return nb is not None and len(nb.facing(cand, f)) > 0
 
     def _bounds(self, cand: _Candidate, f):
         self.boundary.append(np.concatenate([cand.G[f], cand.g[f:f + 1]]))
@@ -424,7 +420,7 @@ class _Enumerator:
 
         def adjacent(key):          # computed already, with F's hyperplane as a facet
             known = key in self.found or key in self.candidates
-            return known and self._adjacent(self._known_or_new(key), cand, f)
+            return known and len(self._known_or_new(key).facing(cand, f)) > 0
 
         if self.kernel is not None:
             keep, lps = polytope.KERNEL.exchange_pieces(cand.G, cand.g, f, cand.center, ratios,
