@@ -209,6 +209,19 @@ def test_degenerate_problems_have_no_holes(case):
     assert partition.stats["unresolved_pieces"] == 0
 
 
+@pytest.mark.parametrize("rows", [
+    ([[1.0], [1.0]], [1.0, 1.0], [[0.0], [0.0]]),                    # z <= 1 twice
+    ([[1.0], [1.0]], [1.0, 0.5], [[0.0], [0.5]]),                    # z <= (1 + theta) / 2 meets z <= 1 at 1
+    ([[1.0], [1.0], [-1.0]], [1.0, 0.5, 1.0], [[0.0], [0.5], [0.0]])], ids=["duplicated", "meeting", "three"])
+def test_one_parameter_facets_covered_point_wise(rows):
+    """min 1/2 z^2 - theta z with degenerate rows, theta in [-2, 2]: a facet is a point, which the
+    enumerator covers point-wise (its pieces live on a 0-dimensional plane); no holes."""
+    A, b, B = rows
+    partition = solve_mpqp(MPQP(np.eye(1), np.zeros(1), -np.eye(1), A, b, B, -2 * np.ones(1), 2 * np.ones(1)))
+    assert partition.stats["fallback_facets"] >= 1 and partition.stats["unresolved_pieces"] == 0
+    assert_matches_online(partition)
+
+
 def test_degenerate_clip_law_is_exact():
     partition = solve_mpqp(box_qp_in_2d(duplicate=True))
     rng = np.random.default_rng(0)

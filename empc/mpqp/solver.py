@@ -486,13 +486,12 @@ class _Enumerator:
         normal, offset = cand.G[f], cand.g[f]
         x0, N = polytope.hyperplane_basis(normal, offset)
         others = np.arange(len(cand.g)) != f
-        pieces = [_on_plane(cand.G[others], cand.g[others], x0, N)]
+        facet = _on_plane(cand.G[others], cand.g[others], x0, N)
+        pieces = [] if facet is None else [facet]
         found, seen = [], set()
         self.fallbacks += 1
         while pieces:
             piece = pieces.pop()
-            if piece is None:
-                continue
             A, b = piece
             w, radius = chebyshev(self.lp, A, b)
             if w is None or radius < tol.COVERAGE:
@@ -600,6 +599,8 @@ def piece_minus(lp: LPCounter, A, b, C, c):
     the cuts j before k, C_k w >= c_k}, which holds a ball unless a row of A shares C_k's hyperplane
     (then it is not made). C's other rows would give empty parts, most of them at facets with tens of
     neighbours. If the two meet in no ball, the set is returned whole."""
+    if not len(c):                          # C is everything (on a 0-dimensional plane, always)
+        return []
     rows, offsets = np.vstack([A, C]), np.concatenate([b, c])
     groups = group_parallel(rows, offsets)
     reps = np.array([grp[0] for grp in groups], dtype=int)
