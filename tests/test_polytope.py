@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from empc.mpqp import polytope as polytope_module
 from empc.mpqp.kernel import KERNEL
 from empc.mpqp.polytope import (LPCounter, _close_pairs, _implied_in_box, chebyshev, hyperplane_basis,
-                                minimal_form)
+                                minimal_form, unique_rows)
 from empc.mpqp.solver import piece_minus
 
 
@@ -88,6 +88,20 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n, kernel):
         assert radius == pytest.approx(expected, abs=1e-7)
         assert G[f] @ centre == pytest.approx(offset, abs=1e-12)
         assert np.all(Gp @ centre <= gp + 1e-9)
+
+
+def test_unique_rows_is_numpys_unique():
+    """unique_rows (the vertex sets' de-duplication) returns np.unique(V, axis=0): the same rows in the
+    same order, with repeated rows, coarse values that tie in leading columns, and signed zeros."""
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n, k = int(rng.integers(1, 9)), int(rng.integers(1, 40))
+        V = rng.standard_normal((k, n))
+        if trial % 2:
+            V = np.round(V, 0)                                # ties in the leading columns
+        V = np.vstack([V, V[rng.integers(0, k, 5)]])
+        V[rng.integers(0, len(V))] *= -0.0 if trial % 5 == 0 else 1.0
+        np.testing.assert_array_equal(unique_rows(V), np.unique(V, axis=0))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5])

@@ -459,6 +459,16 @@ def nonnegative_least_squares(A, b):
         return None
 
 
+def unique_rows(V):
+    """np.unique(V, axis=0) (the distinct rows, sorted lexicographically) by one lexsort: 4x faster on a
+    region's tens of vertices, where np.unique's structured view costs most of the time (a third of a
+    large tree's Qhull clipping)."""
+    V = V[np.lexsort(V.T[::-1])]
+    distinct = np.ones(len(V), dtype=bool)
+    distinct[1:] = np.any(V[1:] != V[:-1], axis=1)
+    return V[distinct]
+
+
 def vertices(lp, G, h, center, joggle=True):
     """Vertices of the bounded {G t <= h} (unit-norm rows), ``center`` inside it. Qhull may need to
     joggle the input (perturbing the vertices) when a centre away from the facets does not help;
@@ -473,7 +483,7 @@ def vertices(lp, G, h, center, joggle=True):
             V = HalfspaceIntersection(halfspaces, center, qhull_options=options).intersections
         if not np.all(np.isfinite(V)):      # a centre on the boundary: dual points at infinity
             raise QhullError("non-finite vertices")
-        return np.unique(V, axis=0)
+        return unique_rows(V)
 
     try:
         return intersect(center)
