@@ -115,8 +115,8 @@ def test_piece_minus_cuts_along_the_regions_facets_only(n):
     for trial in range(12):
         A, b, _ = polytope(rng, 6, n)
         C, c, _ = polytope(rng, 6, n)
-        C, c = C[:-2 * n], c[:-2 * n]                        # R without its box: it reaches beyond P
-        C, c = np.vstack([C, np.eye(n), -np.eye(n)]), np.concatenate([c, np.full(2 * n, 0.8)])
+        C, c = C[:-2 * n], c[:-2 * n]                        # R: its random rows in |x| <= 0.8, so
+        C, c = np.vstack([C, np.eye(n), -np.eye(n)]), np.concatenate([c, np.full(2 * n, 0.8)])   # P pokes out
         parts = piece_minus(lp, A, b, C, c)
         for G, g in parts:
             assert chebyshev(lp, G, g)[1] > 1e-9, trial
@@ -132,8 +132,7 @@ def test_piece_minus_cuts_along_the_regions_facets_only(n):
     assert len(piece_minus(lp, box, np.ones(2 * n), C, c)) == 2 * n
     assert piece_minus(lp, box, np.ones(2 * n), box, np.full(2 * n, 2.0)) == []
     A, b = box, np.ones(2 * n)
-    beyond = np.concatenate([np.full(2 * n, 0.1)]) + 2.0 * np.concatenate([-np.ones(n), np.ones(n)])
-    (same,) = piece_minus(lp, A, b, box, beyond)             # the box about (3, ..., 3)
+    (same,) = piece_minus(lp, A, b, box, 0.1 + box @ np.full(n, -2.0))     # the box about (-2, ..., -2)
     assert same[0] is A and same[1] is b
 
 

@@ -163,6 +163,25 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
     return status;
 }
 
+/* A Farkas certificate from LP multipliers y >= 0 on the rows A x <= b (count rows of n): with S the
+ * rows where y > 0, c'x = y'A x - (A'y - c)'x <= y'b + |A'y - c|_1 |x|_inf. Writes y'b (over S) to *yb
+ * and returns |A'y - c|_1 (empc.mpqp.polytope._proves_bound's first test). */
+static double farkas(int count, int n, const double *A, const double *b, const double *y, const double *c,
+                     double *yb)
+{
+    double residual = 0.0;
+    *yb = 0.0;
+    for (int q = 0; q < count; q++)
+        if (y[q] > 0.0) *yb += y[q] * b[q];
+    for (int l = 0; l < n; l++) {
+        double s = -c[l];
+        for (int q = 0; q < count; q++)
+            if (y[q] > 0.0) s += y[q] * A[(size_t)q * n + l];
+        residual += fabs(s);
+    }
+    return residual;
+}
+
 /* A Chebyshev ball's LP: max r s.t. [G_i, |G_i|] [t; r] <= b_i, the rows (of n1 = n + 1) already in A and
  * b, and r <= cap (added as row rows), from the feasible [t; r] in x. Returns 0 with *radius decided
  * (at least 1e3 min_radius, or proved below min_radius / 2 by the multipliers in y, as
@@ -181,13 +200,7 @@ static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y,
     if (lp != LP_OPTIMAL) return 2;
     *radius = x[n1 - 1];
     if (*radius >= 1e3 * min_radius) return 0;
-    double yb = 0.0, residual = 0.0;
-    for (int r = 0; r <= rows; r++) yb += y[r] * b[r];
-    for (int c = 0; c < n1; c++) {
-        double s = -top[c];
-        for (int r = 0; r <= rows; r++) s += y[r] * A[(size_t)r * n1 + c];
-        residual += fabs(s);
-    }
+    double yb, residual = farkas(rows + 1, n1, A, b, y, top, &yb);
     return residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * min_radius ? 0 : 2;
 }
 
@@ -303,23 +316,10 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                 }
                 break;
             }
-            /* certificate: G_i x = y'A x - (A'y - G_i)'x <= y'b + |A'y - G_i|_1 |x|_inf, |x|_inf <= 100 */
-            const double *rowsA = all ? G : A;
-            const double *rowsb = all ? bound : b;
-            int count = all ? m : k;
-            double yb = 0.0, residual = 0.0;
-            int own = 0;
-            for (int q = 0; q < count; q++)
-                if (y[q] > 0.0) {
-                    own |= (all ? q : at[q]) == i;
-                    yb += y[q] * rowsb[q];
-                }
-            for (int l = 0; l < n; l++) {
-                double s2 = -Gi[l];
-                for (int q = 0; q < count; q++)
-                    if (y[q] > 0.0) s2 += y[q] * rowsA[(size_t)q * n + l];
-                residual += fabs(s2);
-            }
+            /* the multipliers' certificate on the other rows (row i taking no part), |x|_inf <= 100 */
+            int count = all ? m : k, own = 0;
+            for (int q = 0; q < count; q++) own |= y[q] > 0.0 && (all ? q : at[q]) == i;
+            double yb, residual = farkas(count, n, all ? G : A, all ? bound : b, y, Gi, &yb);
             if (!own && residual <= 1e-9 && yb + 100.0 * residual <= g[i] + redundancy) {
                 bound[i] = INFINITY;
                 result = n_rows;

@@ -491,8 +491,7 @@ class _Enumerator:
         found, seen = [], set()
         self.fallbacks += 1
         while pieces:
-            piece = pieces.pop()
-            A, b = piece
+            A, b = piece = pieces.pop()
             w, radius = chebyshev(self.lp, A, b)
             if w is None or radius < tol.COVERAGE:
                 continue
