@@ -15,7 +15,7 @@ from empc import MPQP, MPQPError, solve_mpqp, solve_qp
 from empc.blas import one_blas_thread
 from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import polytope, solver
-from empc.mpqp.kernel import KERNEL
+from empc.mpqp.kernel import KERNEL, Explorer
 from empc.verify import sample_partition
 
 POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
@@ -329,6 +329,63 @@ def test_compiled_region_is_the_python_region(case):
         assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-8
     assert outcomes["_Candidate"] > len(enumerator.regions) and outcomes["NoneType"] > 0
     assert (outcomes["int"] > 0) == (case == "zero multiplier")
+
+
+EXPLORATION_CASES = {name: REGION_CASES[name] for name in
+                     ("n=7", "partly feasible", "duplicated rows", "three through a point", "zero multiplier")}
+EXPLORATION_CASES["pop_mpqp1_070"] = pop_problem(69)
+CALLBACKS = ("_finish", "_cover", "_width")
+
+
+@pytest.mark.parametrize("case", sorted(EXPLORATION_CASES))
+def test_compiled_exploration_is_the_python_one(case, monkeypatch):
+    """The exploration in C (_explore.c) and the enumerator's Python loop, both with the kernel's
+    regions: the same regions in the same order, bitwise the same facets, laws, balls and neighbours,
+    the same feasible set, LPs and QPs. pop_mpqp1_070 (6 parameters, 703 regions) takes each callback
+    to the Python: regions the kernel leaves, facets covered point-wise, exchange pieces it leaves."""
+    calls = collections.Counter()
+    for name in CALLBACKS:
+        def counted(self, *args, _call=getattr(solver._CompiledEnumerator, name), _name=name):
+            calls[_name] += 1
+            return _call(self, *args)
+        monkeypatch.setattr(solver._CompiledEnumerator, name, counted)
+    compiled = solve_mpqp(EXPLORATION_CASES[case])
+    monkeypatch.setattr(solver, "COMPILED_EXPLORATION", False)
+    python = solve_mpqp(EXPLORATION_CASES[case])
+    assert [r.active for r in compiled] == [r.active for r in python] and len(compiled) > 1
+    for a, b in zip(compiled, python):
+        for field in ("E", "e", "K", "k", "center"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), (a.active, field)
+        assert a.radius == b.radius and a.neighbours == b.neighbours, a.active
+    for a, b in zip(compiled.feasible_set, python.feasible_set):
+        assert np.array_equal(a, b)
+    assert {k: v for k, v in compiled.stats.items() if k != "time"} == \
+        {k: v for k, v in python.stats.items() if k != "time"}
+    if case == "pop_mpqp1_070":
+        assert all(calls[name] > 0 for name in CALLBACKS), calls
+    assert_matches_online(compiled)
+
+
+def test_compiled_exploration_raises_what_stops_it(monkeypatch):
+    """More regions than max_regions stop the C exploration with BudgetError; an exception in a Python
+    callback stops it and is raised from solve_mpqp (the C's state is dropped with it), also one raised
+    before the callback's own handler (ctypes then hands the C a void value and the exception to
+    sys.unraisablehook)."""
+    problem = pop_problem(69)
+    with pytest.raises(BudgetError, match="max_regions = 100"):
+        solve_mpqp(problem, max_regions=100)
+
+    def broken(self, *args):
+        raise RuntimeError("a callback's error")
+
+    for name, guarded in itertools.product(CALLBACKS, (True, False)):
+        with monkeypatch.context() as patch:
+            patch.setattr(solver._CompiledEnumerator, name, broken)
+            if not guarded:       # raised past the guard, as a signal's handler raises at a callback's start
+                patch.setattr(Explorer, "_guard", lambda self, call: call)
+            with pytest.raises(RuntimeError, match="a callback's error"):
+                solve_mpqp(problem)
+    assert len(solve_mpqp(problem)) == 703
 
 
 def test_compiled_ratio_test_is_the_python_one():

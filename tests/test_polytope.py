@@ -203,9 +203,9 @@ def test_the_kernel_is_built():
 
 
 def test_the_kernel_compiles_warning_free(tmp_path):
-    source = Path(polytope_module.__file__).with_name("_lp.c")
+    sources = [str(Path(polytope_module.__file__).with_name(name)) for name in ("_lp.c", "_explore.c")]
     flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC", "-shared"]
-    subprocess.run([shutil.which("gcc") or "cc", *flags, f"-I{sysconfig.get_paths()['include']}", str(source),
+    subprocess.run([shutil.which("gcc") or "cc", *flags, f"-I{sysconfig.get_paths()['include']}", *sources,
                     "-o", str(tmp_path / "lp.so")], check=True)
 
 

@@ -16,12 +16,13 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "_lp.h"
+
 #define LP_OPTIMAL 0
 #define LP_UNBOUNDED 1
 #define LP_ITERATIONS 2
 #define LP_DEPENDENT 3
 #define LP_ABOVE 4
-#define MAX_N 64
 
 static double dot(int n, const double *a, const double *b)
 {
@@ -340,35 +341,6 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
  * M_A' = Q R (Gram-Schmidt, twice), lambda(t) = -R^{-1} R^{-T} (d_A + D_A t), v(t) = Q R^{-T} (d_A + D_A t);
  * the region {lambda >= 0, M_N v(t) <= d_N + D_N t, |t| <= 1} (Bemporad et al. 2002, Thm. 2) in minimal
  * form, with its Chebyshev ball; z(t) = L^{-T} v(t) - H^{-1}(f + F t). */
-
-#define REGION_OK 0              /* region in out: its facets (Gf, ...), keep[r] = 1 among the reps */
-#define REGION_REJECTED 1        /* dependent, empty or lower-dimensional */
-#define REGION_WEAK 2            /* an identically zero multiplier: out->weak, the caller drops it */
-#define REGION_BALL 3            /* the Chebyshev LP not decided here: the caller finishes from the reps */
-#define REGION_ROW 4             /* a minimal-form row not decided here: the caller finishes from the ball */
-
-enum { KIND_DUAL, KIND_PRIMAL, KIND_BOX };
-
-typedef struct {
-    int m, nv, n;                              /* constraints, v's size, parameters */
-    const double *M, *dD, *L, *HinvF, *Hinvf;   /* M (m x nv), [d D] (m x (n+1)), H = L L' (nv x nv) */
-    const unsigned char *usable;                /* constraints that are not vacuous */
-    double zero_row, rank, redundancy, same_hyperplane, min_radius, feasibility;
-} Problem;
-
-typedef struct {
-    int reps, weak, lps, facets;
-    double radius;
-    double *Qt, *W, *lam, *Kz, *kz;     /* Q' and R^{-1} Q' (k x nv), lambda (k x (n+1)), the law */
-    double *G, *g, *center, *bound;     /* reps: the region's rows, one per hyperplane (group_parallel's order) */
-    int *start, *kind, *index;          /* reps' tags: rows start[r] .. start[r+1]-1 of kind, index */
-    unsigned char *keep;                /* facets among the reps */
-    double *Gf, *gf, *alpha;            /* the facets, in the reps' order; alpha (k each): see below */
-    int *fstart, *fkind, *findex;       /* the facets' tags, as start, kind, index */
-    unsigned char *outside;             /* a facet of one tag j, entering: M_j outside the span of M_A' */
-    double *work;                       /* region_work(m, nv, n) doubles */
-    int *iwork;                         /* 4 (m + 2n) ints */
-} Region;
 
 typedef struct {
     double g;

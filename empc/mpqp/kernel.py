@@ -1,6 +1,7 @@
-"""The enumerator's compiled kernel (``_lp.c``), called through ctypes: a critical region in one call
-(:class:`RegionKernel`), the ratio test's pieces of a facet, the minimal form's LP loop and single LPs
-from a feasible point (Chebyshev balls).
+"""The enumerator's compiled kernel (``_lp.c``, ``_explore.c``), called through ctypes: a critical region
+in one call (:class:`RegionKernel`), the ratio test's pieces of a facet, the minimal form's LP loop and
+single LPs from a feasible point (Chebyshev balls), and the exploration across the regions' facets
+(:class:`Explorer`), which calls back into the Python for what it leaves.
 
 ``_lp`` is an optional extension module, built by ``pip install`` where a C compiler is available;
 without it :data:`KERNEL` is None and the enumerator computes each region in Python, its LPs one by one
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.util
+import sys
 
 import numpy as np
 
@@ -48,6 +50,9 @@ class Kernel:
         self._exchange_pieces.restype = _INT
         self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER,
                                           _POINTER] + [_DOUBLE] * 5 + [_POINTER]
+        self.lib = lib
+        for name, restype, argtypes in _EXPLORER_FUNCTIONS:
+            getattr(lib, name).restype, getattr(lib, name).argtypes = restype, argtypes
 
     def minimal_rows(self, G, g, center, rows, implied, start, bound, keep, in_box):
         """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c; ``in_box``:
@@ -153,6 +158,201 @@ class RegionKernel:
         self._key[:len(key)] = key
         problem, key_pointer, out = self._pointers
         return self._call(problem, key_pointer, len(key), out)
+
+
+_FINISH = ctypes.CFUNCTYPE(_INT, ctypes.POINTER(_INT), _INT, _INT)
+_COVER = ctypes.CFUNCTYPE(None, _INT, _INT)
+_WIDTH = ctypes.CFUNCTYPE(_INT, _INT, _INT, _INT, ctypes.POINTER(_DOUBLE), _INT)
+_EXPLORER_FUNCTIONS = [
+    ("ex_new", _POINTER, [_POINTER, _POINTER, _INT, _DOUBLE, _DOUBLE, _FINISH, _COVER, _WIDTH]),
+    ("ex_free", None, [_POINTER]),
+    ("ex_lookup", _INT, [_POINTER, _POINTER, _INT]),
+    ("ex_add", _INT, [_POINTER, _INT]),
+    ("ex_push", _INT, [_POINTER, _INT]),
+    ("ex_explore", _INT, [_POINTER, _INT]),
+    ("ex_store", _INT, [_POINTER, _POINTER, _INT, _INT] + [_POINTER] * 9 + [_DOUBLE, _POINTER, _POINTER]),
+]
+_OVER_BUDGET = -3              # the C's codes: -2 out of memory, -4 a callback raised (failed)
+
+
+class _Pool(ctypes.Structure):
+    _fields_ = [("data", _POINTER), ("n", _INT), ("cap", _INT)]
+
+
+_POOLS = {"k": np.intc, "nf": np.intc, "key_at": np.intc, "facet_at": np.intc, "lam_at": np.intc,
+          "alpha_at": np.intc, "radius": np.float64, "center": np.float64, "Kz": np.float64, "kz": np.float64,
+          "keys": np.intc, "G": np.float64, "g": np.float64, "outside": np.uint8, "tag_n": np.intc,
+          "tag_at": np.intc, "nb_n": np.intc, "nb_at": np.intc, "tkind": np.intc, "tindex": np.intc,
+          "lam": np.float64, "alpha": np.float64, "nbs": np.intc, "order": np.intc, "boundary": np.intc,
+          "list": np.intc}
+
+
+class _ExplorerState(ctypes.Structure):
+    """The head of _explore.c's Explorer: its pools, the next region to cross, its LPs, the active sets
+    rejected, and whether a callback raised."""
+    _fields_ = [(name, _Pool) for name in _POOLS] + [(name, _INT) for name in ("head", "lps", "rejected", "failed")]
+
+
+class StoredRegion:
+    """A region the explorer holds, by id: its active set, facets G t <= g, ball and law."""
+
+    __slots__ = ("id", "active", "G", "g", "center", "radius", "Kz", "kz")
+
+    def __init__(self, id, active, G, g, center, radius, Kz, kz):
+        self.id, self.active, self.G, self.g = id, active, G, g
+        self.center, self.radius, self.Kz, self.kz = center, radius, Kz, kz
+
+
+class Explorer:
+    """_explore.c's exploration for one :class:`RegionKernel`, with the Python callbacks it hands what it
+    does not decide: ``finish(key, status)`` (the id of a region critical_region left, stored with
+    :meth:`store`, or -1 for none), ``cover(r, f)`` (the regions found across facet f of found region r,
+    pushed with :meth:`push`) and ``width(id, f, ratios, k)`` (whether exchange k's piece holds a ball).
+    An exception in a callback stops the C and is raised from the call that started it;
+    ``over_budget()`` makes the error for more than ``max_regions`` regions."""
+
+    def __init__(self, kernel: Kernel, region: RegionKernel, max_regions, margin, close, finish, cover, width,
+                 over_budget):
+        self._lib, self._over_budget, self._error = kernel.lib, over_budget, None
+        self.n, self.nv = region.n, region.nv
+        self._region = region                    # its buffers and problem, which the C reads
+        n1 = region.n + 1
+        self._guarded = (self._guard(lambda key, k, status: finish(tuple(key[:k]), status)), self._guard(cover),
+                         self._guard(lambda id, f, p, ratios, k: int(width(
+                             id, f, np.ctypeslib.as_array(ratios, (p * n1,)).reshape(p, n1).copy(), k))))
+        self._callbacks = tuple(kind(call) for kind, call in zip((_FINISH, _COVER, _WIDTH), self._guarded))
+        self._x = self._lib.ex_new(ctypes.addressof(region.problem), ctypes.addressof(region.out), max_regions,
+                                   margin, close, *self._callbacks)
+        if not self._x:
+            raise MemoryError("the kernel's explorer")
+        self.state = ctypes.cast(self._x, ctypes.POINTER(_ExplorerState)).contents
+        self._key = np.empty(region.problem.m + 1, np.intc)
+
+    def __del__(self):
+        if getattr(self, "_x", None):
+            self._lib.ex_free(self._x)
+            self._x = None
+
+    def _guard(self, call):
+        """call for the C: an exception it raises is kept, to be raised where the C returns."""
+        def guarded(*args):
+            try:
+                return call(*args)
+            except BaseException as error:
+                self._failed(error)
+                return 0
+        return guarded
+
+    def _failed(self, error):
+        self._error = self._error or error
+        self.state.failed = 1
+
+    def _call(self, function, *args, lowest=0):
+        """function(explorer, *args) of the C, which may call back: its code, or the error a code below
+        ``lowest`` stands for. An exception raised as a callback starts (a signal's handler, as
+        KeyboardInterrupt), before its own handler, reaches sys.unraisablehook and leaves the C a void
+        value: the hook here keeps it and tells the C."""
+        previous = sys.unraisablehook
+
+        def keep(unraisable):
+            if any(unraisable.object is call for call in self._guarded):
+                self._failed(unraisable.exc_value)
+            else:
+                previous(unraisable)
+
+        sys.unraisablehook = keep
+        try:
+            code = function(self._x, *args)
+        finally:
+            sys.unraisablehook = previous
+        if self.state.failed:
+            self.state.failed = 0
+            error, self._error = self._error, None
+            raise error
+        return self._check(code, lowest)
+
+    def _check(self, code, lowest=0):
+        """code, or the error a code below ``lowest`` stands for"""
+        if code >= lowest:
+            return code
+        if code == _OVER_BUDGET:
+            raise self._over_budget()
+        raise MemoryError("the kernel's explorer")
+
+    def lookup(self, key) -> int:
+        """The id of the region of the sorted active set ``key`` (the one found if found; computed if
+        new), or -1 if it has none."""
+        self._key[:len(key)] = key
+        return self._call(self._lib.ex_lookup, self._key.ctypes.data, len(key), lowest=-1)
+
+    def add(self, id) -> int:
+        """The region ``id`` found: its index among the regions found."""
+        return self._call(self._lib.ex_add, id)
+
+    def push(self, r):
+        """Region r found across the facet being covered."""
+        self._check(self._lib.ex_push(self._x, r))
+
+    def explore(self, budget) -> bool:
+        """Cross the facets of up to ``budget`` more regions; whether all found are crossed."""
+        return bool(self._call(self._lib.ex_explore, budget))
+
+    def store(self, key, G, g, tags, outside, alpha, lam, center, radius, Kz, kz) -> int:
+        """Store a region the Python finished (its tags as lists of (kind, index) per facet); its id."""
+        start = np.cumsum([0] + [len(t) for t in tags], dtype=np.intc)
+        flat = np.array([tag for t in tags for tag in t], dtype=np.intc).reshape(-1, 2)
+        kind, index = np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1])
+        arrays = [np.ascontiguousarray(a, dtype=float) for a in (G, g)] + [start, kind, index] + \
+            [np.ascontiguousarray(outside, dtype=np.uint8)] + \
+            [np.ascontiguousarray(a, dtype=float) for a in (alpha, lam, center, Kz, kz)]
+        pointers = [a.ctypes.data for a in arrays]
+        key = np.array(key, dtype=np.intc)
+        code = self._lib.ex_store(self._x, key.ctypes.data, len(key), len(g), *pointers[:9], radius, *pointers[9:])
+        return self._check(code)
+
+    def _pool(self, name, start=0, count=None):
+        """Elements start .. start + count of a pool (to its end by default), copied."""
+        pool, dtype = getattr(self.state, name), np.dtype(_POOLS[name])
+        count = pool.n - start if count is None else count
+        if count <= 0:
+            return np.empty(0, dtype)
+        buffer = (ctypes.c_char * (count * dtype.itemsize)).from_address(pool.data + start * dtype.itemsize)
+        return np.frombuffer(buffer, dtype).copy()
+
+    def order(self, r) -> int:
+        """The id of found region r."""
+        return int(self._pool("order", r, 1)[0])
+
+    def region(self, id) -> StoredRegion:
+        (k, nf, key_at, facet_at), n, nv = (int(self._pool(name, id, 1)[0]) for name in
+                                            ("k", "nf", "key_at", "facet_at")), self.n, self.nv
+        return StoredRegion(id, tuple(self._pool("keys", key_at, k).tolist()),
+                            self._pool("G", facet_at * n, nf * n).reshape(nf, n), self._pool("g", facet_at, nf),
+                            self._pool("center", id * n, n), float(self._pool("radius", id, 1)[0]),
+                            self._pool("Kz", id * nv * n, nv * n).reshape(nv, n), self._pool("kz", id * nv, nv))
+
+    def stacked(self):
+        """The regions found, in order, stacked as _Enumerator.stacked gives them."""
+        n, nv = self.n, self.nv
+        order = self._pool("order")
+        nf, facet_at = self._pool("nf")[order], self._pool("facet_at")[order]
+        bounds = np.concatenate([[0], np.cumsum(nf)])
+        rows = np.repeat(facet_at - bounds[:-1], nf) + np.arange(bounds[-1])    # their facets in the pools
+        G, g = self._pool("G").reshape(-1, n)[rows], self._pool("g")[rows]
+        k, key_at, keys = self._pool("k").tolist(), self._pool("key_at").tolist(), self._pool("keys").tolist()
+        nb_n, nb_at, nbs = self._pool("nb_n")[rows].tolist(), self._pool("nb_at")[rows].tolist(), self._pool("nbs").tolist()
+        ids, edges = order.tolist(), bounds.tolist()
+        actives = [tuple(keys[key_at[id]:key_at[id] + k[id]]) for id in ids]
+        neighbours = [tuple(tuple(nbs[nb_at[q]:nb_at[q] + nb_n[q]]) for q in range(edges[r], edges[r + 1]))
+                      for r in range(len(ids))]
+        return (G, g, bounds, self._pool("Kz").reshape(-1, nv, n)[order], self._pool("kz").reshape(-1, nv)[order],
+                self._pool("center").reshape(-1, n)[order], self._pool("radius")[order].tolist(), actives, neighbours)
+
+    def boundary(self):
+        """The rows [G_f, g_f] of the facets found to bound Theta_f."""
+        pairs = self._pool("boundary").reshape(-1, 2)
+        rows = self._pool("facet_at")[pairs[:, 0]] + pairs[:, 1]
+        return list(np.column_stack([self._pool("G").reshape(-1, self.n)[rows], self._pool("g")[rows]]))
 
 
 def _load():

@@ -217,12 +217,15 @@ def group_parallel(G, g):
         close[j].append(i)
     assigned = np.zeros(len(G), dtype=bool)
     groups = []
-    for i in np.argsort(g, kind="stable"):
+    for i in np.argsort(g, kind="stable").tolist():
+        if not close[i]:                                    # alone (most rows of a large set)
+            groups.append((i, [i]))
+            continue
         if assigned[i]:
             continue
         members = np.array(sorted([i] + [j for j in close[i] if not assigned[j]]))
         assigned[members] = True
-        groups.append((int(i), members[g[members] - g[i] <= tol.SAME_HYPERPLANE].tolist()))
+        groups.append((i, members[g[members] - g[i] <= tol.SAME_HYPERPLANE].tolist()))
     return groups
 
 

@@ -38,7 +38,7 @@ from .. import tolerances as tol
 from ..blas import one_blas_thread
 from ..errors import BudgetError, InfeasibleError
 from . import polytope
-from .kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, RegionKernel
+from .kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, Explorer, RegionKernel, StoredRegion
 from .partition import Partition, Region
 from .polytope import (SAME_CLOSE, LPCounter, chebyshev, group_parallel, minimal_form, normalise,
                        same_hyperplane)
@@ -50,6 +50,7 @@ _min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 DUAL, PRIMAL, BOX = 0, 1, 2
 WINNER_MARGIN = 1e-6    # the ratio test's winner at a point: by this, with the other facets this far
 _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest is reported unresolved
+COMPILED_EXPLORATION = True     # the exploration in C where the kernel is built (False: the Python loop)
 
 
 class _Candidate:
@@ -194,14 +195,19 @@ class _Enumerator:
     def _compiled_region(self, key):
         """:meth:`_region` by the compiled kernel (critical_region in _lp.c), which leaves a Chebyshev
         ball or a minimal-form row it does not decide to the Python here."""
-        kernel = self.kernel
-        status = kernel(key)
-        out = kernel.out
-        self.lp.count += out.lps
+        status = self.kernel(key)
+        self.lp.count += self.kernel.out.lps
         if status == REGION_REJECTED:
             return None
         if status == REGION_WEAK:
-            return out.weak
+            return self.kernel.out.weak
+        return self._kernel_result(key, status)
+
+    def _kernel_result(self, key, status):
+        """The _Candidate (or None) of ``key`` from critical_region's buffers after a call of that
+        status (REGION_OK, or one the Python finishes: REGION_BALL, REGION_ROW)."""
+        kernel = self.kernel
+        out = kernel.out
         k, nv, n1 = len(key), kernel.nv, kernel.n + 1
         basis = kernel.Qt[:k * nv].reshape(k, nv).copy(), kernel.W[:k * nv].reshape(k, nv).copy()
         lam = kernel.lam[:k * n1].reshape(k, n1).copy()
@@ -300,13 +306,16 @@ class _Enumerator:
         if cand.active in self.found:
             return self.found[cand.active]
         if len(self.regions) >= self.max_regions:
-            raise BudgetError(f"more than max_regions = {self.max_regions} critical regions; raise the "
-                              "limit or shrink the parameter box")
+            raise self._over_budget()
         self.found[cand.active] = len(self.regions)
         self.regions.append(cand)
         self.neighbours.append([() for _ in cand.tags])
         self.queue.append(len(self.regions) - 1)
         return len(self.regions) - 1
+
+    def _over_budget(self):
+        return BudgetError(f"more than max_regions = {self.max_regions} critical regions; raise the limit or "
+                           "shrink the parameter box")
 
     def first_region(self):
         """A region around a point deep inside Theta_f (LP on the lifted feasible set)."""
@@ -335,8 +344,7 @@ class _Enumerator:
                               "(the QP is feasible only on a lower-dimensional set)")
 
     def run(self):
-        started = time.perf_counter()
-        last_report = started
+        started = last_report = time.perf_counter()
         self.queue = deque()
         self.add(self.first_region())
         while self.queue:
@@ -346,11 +354,16 @@ class _Enumerator:
                 if self.neighbours[r][f]:
                     continue
                 self.neighbours[r][f] = self.cross(cand, f, tags)
-            if self.progress is not None and time.perf_counter() - last_report > 1.0:
-                last_report = time.perf_counter()
-                self.progress({"regions": len(self.regions), "frontier": len(self.queue),
-                               "lps": self.lp.count, "elapsed": last_report - started})
+            last_report = self._report(started, last_report, len(self.regions), len(self.queue), self.lp.count)
         return time.perf_counter() - started
+
+    def _report(self, started, last_report, regions, frontier, lps):
+        """Progress, about once a second: the time of the last report."""
+        if self.progress is None or time.perf_counter() - last_report <= 1.0:
+            return last_report
+        now = time.perf_counter()
+        self.progress({"regions": regions, "frontier": frontier, "lps": lps, "elapsed": now - started})
+        return now
 
     def cross(self, cand: _Candidate, f, tags):
         """Neighbours across facet f of a region (empty: boundary of Theta_f)."""
@@ -560,18 +573,37 @@ class _Enumerator:
 
     # -- the result, back in theta ----------------------------------------------------------------------
 
+    def rejected_count(self):
+        return len(self.rejected)
+
+    def stacked(self):
+        """The regions found, stacked: their facets G t <= g (region r's rows bounds[r]:bounds[r + 1]),
+        laws z = Kz t + kz, Chebyshev centres and radii, active sets and neighbours."""
+        regions = self.regions
+        bounds = np.cumsum([0] + [len(cand.g) for cand in regions])
+        return (np.vstack([cand.G for cand in regions]), np.concatenate([cand.g for cand in regions]), bounds,
+                np.array([cand.Kz for cand in regions]), np.array([cand.kz for cand in regions]),
+                np.array([cand.center for cand in regions]), [cand.radius for cand in regions],
+                [cand.active for cand in regions], [tuple(nbs) for nbs in self.neighbours])
+
     def partition(self, elapsed) -> Partition:
         p, c, s = self.problem, self.c, self.s
-        regions = []
-        for cand, nbs in zip(self.regions, self.neighbours):
-            E, e = _to_theta(cand.G, cand.g, c, s)
-            K = cand.Kz / s                                   # z = Kz t + kz,  t = (theta - c) / s
-            k = cand.kz - K @ c
-            regions.append(Region(E=E, e=e, K=K, k=k, active=cand.active, neighbours=tuple(nbs),
-                                  center=c + s * cand.center, radius=cand.radius))
+        G, g, bounds, Kz, kz, centers, radii, actives, neighbours = self.stacked()
+        E, e = _to_theta(G, g, c, s)                          # all regions' rows at once
+        K = Kz / s                                            # z = Kz t + kz,  t = (theta - c) / s
+        k = kz - np.einsum("rij,j->ri", K, c)
+        centers = c + s * centers
+        regions = [Region(E=E[a:b], e=e[a:b], K=K[r], k=k[r], active=actives[r], neighbours=neighbours[r],
+                          center=centers[r], radius=radii[r])
+                   for r, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist()))]
         rows = np.unique(np.vstack([np.hstack([np.eye(self.n), np.ones((self.n, 1))]),
                                     np.hstack([-np.eye(self.n), np.ones((self.n, 1))])] + [r[None] for r in self.boundary]),
                          axis=0)             # facets are found once from each region beside them
+        # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel takes
+        # (in the same order), before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
+        order = np.argsort(rows[:, -1], kind="stable")
+        rows = rows[np.sort(order[np.unique(np.round(rows[order, :-1] / tol.SAME_HYPERPLANE), axis=0,
+                                            return_index=True)[1]])]
         groups = group_parallel(rows[:, :-1], rows[:, -1])
         reps = np.array([grp[0] for grp in groups], dtype=int)
         Gf, gf = rows[reps, :-1], rows[reps, -1]
@@ -580,8 +612,69 @@ class _Enumerator:
         feasible = _to_theta(Gf[keep], gf[keep], c, s)
         stats = {"regions": len(regions), "lps": self.lp.count, "exact_lps": self.lp.exact,
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
-                 "rejected_active_sets": len(self.rejected), "time": elapsed}
+                 "rejected_active_sets": self.rejected_count(), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
+
+
+class _CompiledEnumerator(_Enumerator):
+    """The enumerator with its exploration in C (_explore.c: run, cross, _entering, _steps, _reverse,
+    _known_or_new and add, one for one; the same regions in the same order), where the kernel is built.
+    Per region the Python loop cost 3-4 times the kernel's region itself (pop_mpqp1_076: 13.5 crossings,
+    26 facing tests per region). The C calls back here for a region whose ball or minimal form the
+    kernel leaves, a facet covered point-wise and an exchange's piece it leaves: a few in 10^3."""
+
+    def __init__(self, problem: MPQP, max_regions, progress):
+        super().__init__(problem, max_regions, progress)
+        self.explorer = Explorer(polytope.KERNEL, self.kernel, max_regions, WINNER_MARGIN, SAME_CLOSE,
+                                 self._finish, self._cover, self._width, self._over_budget)
+        self._stored: dict[int, StoredRegion] = {}
+
+    def _known_or_new(self, key):
+        return self._region_by_id(self.explorer.lookup(key))
+
+    def _region_by_id(self, id):
+        if id < 0:
+            return None
+        if id not in self._stored:
+            self._stored[id] = self.explorer.region(id)
+        return self._stored[id]
+
+    def add(self, cand) -> int:
+        return self.explorer.add(cand.id)
+
+    def run(self):
+        started = last_report = time.perf_counter()
+        self.add(self.first_region())
+        state = self.explorer.state
+        while not self.explorer.explore(64):             # regions crossed between progress reports
+            last_report = self._report(started, last_report, state.order.n, state.order.n - state.head,
+                                       self.lp.count + state.lps)
+        self.lp.count += state.lps
+        return time.perf_counter() - started
+
+    def stacked(self):
+        self.boundary += self.explorer.boundary()
+        return self.explorer.stacked()
+
+    def rejected_count(self):
+        return self.explorer.state.rejected
+
+    def _finish(self, key, status):
+        """A region critical_region left to the Python, stored: its id, or -1 if it has none."""
+        cand = self._kernel_result(key, status)
+        if cand is None:
+            return -1
+        if cand.outside is None:
+            cand.span(self.M)
+        return self.explorer.store(key, cand.G, cand.g, cand.tags, cand.outside, cand.alpha, cand.lam,
+                                   cand.center, cand.radius, cand.Kz, cand.kz)
+
+    def _cover(self, r, f):
+        for found in self.cover_facet(self._region_by_id(self.explorer.order(r)), f):
+            self.explorer.push(found)
+
+    def _width(self, id, f, ratios, k):
+        return self._piece_has_width(self._region_by_id(id), f, ratios, k)
 
 
 def _on_plane(G, g, x0, N):
@@ -662,7 +755,9 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
     if progress is True:
         progress = _print_progress
     with one_blas_thread():
-        enumerator = _Enumerator(problem, max_regions, progress)
+        kernel = polytope.KERNEL
+        compiled = COMPILED_EXPLORATION and kernel is not None and max(problem.n_z, problem.n_theta + 1) <= kernel.max_n
+        enumerator = (_CompiledEnumerator if compiled else _Enumerator)(problem, max_regions, progress)
         elapsed = enumerator.run()
         return enumerator.partition(elapsed)
 

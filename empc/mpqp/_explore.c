@@ -1,0 +1,483 @@
+/* The enumerator's exploration in C: empc.mpqp.solver._Enumerator's run, cross, _entering, _steps,
+ * _reverse, _known_or_new and add, one for one (the Python there is the reference and the fallback
+ * without a compiler; both give the same regions in the same order). Regions are crossed facet by facet
+ * in breadth-first order; active sets are bitmasks in an open-addressing hash table; the regions
+ * computed (found or not yet) live in pools, by id. What the C does not decide it hands back to the
+ * Python through callbacks: a region whose Chebyshev ball or minimal form critical_region leaves
+ * (finish), a facet covered point by point (cover), and an exchange's piece of a facet that
+ * exchange_pieces leaves (width); when one raises, the Python sets failed and the C returns
+ * CALLBACK_FAILED. Loaded with ctypes by empc/mpqp/kernel.py. */
+#include <limits.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "_lp.h"
+
+#define OUT_OF_MEMORY (-2)
+#define OVER_BUDGET (-3)         /* more than max_regions regions */
+#define CALLBACK_FAILED (-4)     /* the Python raised: it holds the exception */
+
+typedef int (*Finish)(const int *key, int k, int status);   /* stored id (ex_store), -1 none */
+typedef void (*Cover)(int r, int f);                         /* the neighbours by ex_push */
+typedef int (*Width)(int id, int f, int p, const double *ratios, int q);   /* 1 or 0 */
+
+typedef struct {
+    char *data;
+    int n, cap;           /* elements used, allocated */
+} Pool;
+
+/* The pools, read by the Python (kernel.py mirrors this struct's head up to rejected). Per stored region
+ * (id): its active set's size and offset in keys, its facets' count and offset in the facet pools, the
+ * offsets of its multipliers (lam, k x (n + 1)) and of its facets' alpha (nf x k), its ball, its law.
+ * Per facet: the row G t <= g, the tags (count, offset in tkind / tindex), whether its entering
+ * constraint is outside the span (outside), its neighbours once resolved (count, offset in nbs). Per
+ * region found, in order: its id (order). Facets bounding Theta_f: (id, facet) pairs (boundary). */
+typedef struct {
+    Pool k, nf, key_at, facet_at, lam_at, alpha_at, radius, center, Kz, kz;
+    Pool keys, G, g, outside, tag_n, tag_at, nb_n, nb_at, tkind, tindex, lam, alpha, nbs, order, boundary, list;
+    int head, lps, rejected;
+    int failed;                          /* set by the Python when a callback raised: its value is void */
+    /* private */
+    const Problem *pb;
+    Region *out;
+    Finish finish;
+    Cover cover;
+    Width width;
+    int max_regions, words;
+    double margin, close;
+    Pool masks, entry_id, entry_found;    /* the hash table's entries: active set, stored id (-1 rejected), found */
+    int *slot, slots;                     /* entry + 1 by hash, 0 empty; slots a power of 2 */
+    uint64_t *mask;                       /* scratch */
+} Explorer;
+
+#define AT(pool, type) ((type *)(pool).data)
+
+/* count more elements of size bytes at the end of the pool: their index, or -1 out of memory */
+static int take(Pool *p, int count, size_t size)
+{
+    if (count > INT_MAX / 2 - p->n) return -1;
+    if (p->n + count > p->cap) {
+        size_t cap = p->cap ? (size_t)p->cap : 64;
+        while (cap < (size_t)(p->n + count)) cap *= 2;
+        char *data = realloc(p->data, cap * size);
+        if (data == NULL) return -1;
+        p->data = data, p->cap = (int)cap;
+    }
+    int at = p->n;
+    p->n += count;
+    return at;
+}
+
+#define TAKE(pool, count, type) take(&(pool), (count), sizeof(type))
+
+static void to_mask(const Explorer *X, const int *key, int k, uint64_t *mask)
+{
+    memset(mask, 0, (size_t)X->words * sizeof(uint64_t));
+    for (int j = 0; j < k; j++) mask[key[j] >> 6] |= (uint64_t)1 << (key[j] & 63);
+}
+
+static unsigned hash(const uint64_t *mask, int words)
+{
+    uint64_t h = 0x9e3779b97f4a7c15ULL;
+    for (int w = 0; w < words; w++) {
+        h ^= mask[w];
+        h *= 0xff51afd7ed558ccdULL;
+        h ^= h >> 33;
+    }
+    return (unsigned)h;
+}
+
+/* the entry of an active set, or -1 */
+static int find(const Explorer *X, const uint64_t *mask)
+{
+    const uint64_t *masks = AT(X->masks, uint64_t);
+    for (unsigned s = hash(mask, X->words) & (unsigned)(X->slots - 1);; s = (s + 1) & (unsigned)(X->slots - 1)) {
+        int e = X->slot[s] - 1;
+        if (e < 0) return -1;
+        if (!memcmp(masks + (size_t)e * X->words, mask, (size_t)X->words * sizeof(uint64_t))) return e;
+    }
+}
+
+static int place(Explorer *X, int e)
+{
+    const uint64_t *mask = AT(X->masks, uint64_t) + (size_t)e * X->words;
+    unsigned s = hash(mask, X->words) & (unsigned)(X->slots - 1);
+    while (X->slot[s]) s = (s + 1) & (unsigned)(X->slots - 1);
+    X->slot[s] = e + 1;
+    return e;
+}
+
+/* a new entry (the set not in the table): its index, or -1 out of memory */
+static int insert(Explorer *X, const uint64_t *mask, int id)
+{
+    if (2 * (X->masks.n / X->words + 1) > X->slots) {      /* at most half full */
+        int *slot = calloc((size_t)X->slots * 2, sizeof(int));
+        if (slot == NULL) return -1;
+        free(X->slot);
+        X->slot = slot, X->slots *= 2;
+        for (int e = 0; e < X->entry_id.n; e++) place(X, e);
+    }
+    int at = TAKE(X->masks, X->words, uint64_t), e = TAKE(X->entry_id, 1, int);
+    if (at < 0 || e < 0 || TAKE(X->entry_found, 1, int) < 0) return -1;
+    memcpy(AT(X->masks, uint64_t) + at, mask, (size_t)X->words * sizeof(uint64_t));
+    AT(X->entry_id, int)[e] = id;
+    AT(X->entry_found, int)[e] = -1;
+    return place(X, e);
+}
+
+/* Stores a region: its sorted active set, facets (nf rows of G, g; facet q's tags kind / index at
+ * start[q] .. start[q + 1] - 1; outside and alpha as critical_region writes them), multipliers, ball and
+ * law. Returns its id, or -1 out of memory. */
+int ex_store(Explorer *X, const int *key, int k, int nf, const double *G, const double *g, const int *start,
+             const int *kind, const int *index, const unsigned char *outside, const double *alpha,
+             const double *lam, const double *center, double radius, const double *Kz, const double *kz)
+{
+    const int n = X->pb->n, nv = X->pb->nv, tags = start[nf] - start[0];
+    int id = TAKE(X->k, 1, int), key_at = TAKE(X->keys, k, int), facet = TAKE(X->g, nf, double);
+    int tag_at = TAKE(X->tkind, tags, int), lam_at = TAKE(X->lam, k * (n + 1), double);
+    int alpha_at = TAKE(X->alpha, nf * k, double);
+    if (id < 0 || key_at < 0 || facet < 0 || tag_at < 0 || lam_at < 0 || alpha_at < 0 ||
+        TAKE(X->nf, 1, int) < 0 || TAKE(X->key_at, 1, int) < 0 || TAKE(X->facet_at, 1, int) < 0 ||
+        TAKE(X->lam_at, 1, int) < 0 || TAKE(X->alpha_at, 1, int) < 0 || TAKE(X->radius, 1, double) < 0 ||
+        TAKE(X->center, n, double) < 0 || TAKE(X->Kz, nv * n, double) < 0 || TAKE(X->kz, nv, double) < 0 ||
+        TAKE(X->G, nf * n, double) < 0 || TAKE(X->outside, nf, unsigned char) < 0 ||
+        TAKE(X->tag_n, nf, int) < 0 || TAKE(X->tag_at, nf, int) < 0 || TAKE(X->nb_n, nf, int) < 0 ||
+        TAKE(X->nb_at, nf, int) < 0 || TAKE(X->tindex, tags, int) < 0)
+        return -1;
+    AT(X->k, int)[id] = k, AT(X->nf, int)[id] = nf, AT(X->key_at, int)[id] = key_at;
+    AT(X->facet_at, int)[id] = facet, AT(X->lam_at, int)[id] = lam_at, AT(X->alpha_at, int)[id] = alpha_at;
+    AT(X->radius, double)[id] = radius;
+    memcpy(AT(X->keys, int) + key_at, key, (size_t)k * sizeof(int));
+    memcpy(AT(X->G, double) + (size_t)facet * n, G, (size_t)nf * n * sizeof(double));
+    memcpy(AT(X->g, double) + facet, g, (size_t)nf * sizeof(double));
+    memcpy(AT(X->outside, unsigned char) + facet, outside, (size_t)nf);
+    memcpy(AT(X->tkind, int) + tag_at, kind + start[0], (size_t)tags * sizeof(int));
+    memcpy(AT(X->tindex, int) + tag_at, index + start[0], (size_t)tags * sizeof(int));
+    for (int q = 0; q < nf; q++) {
+        AT(X->tag_n, int)[facet + q] = start[q + 1] - start[q];
+        AT(X->tag_at, int)[facet + q] = tag_at + start[q] - start[0];
+        AT(X->nb_n, int)[facet + q] = 0;
+        AT(X->nb_at, int)[facet + q] = 0;
+    }
+    memcpy(AT(X->lam, double) + lam_at, lam, (size_t)k * (n + 1) * sizeof(double));
+    memcpy(AT(X->alpha, double) + alpha_at, alpha, (size_t)nf * k * sizeof(double));
+    memcpy(AT(X->center, double) + (size_t)id * n, center, (size_t)n * sizeof(double));
+    memcpy(AT(X->Kz, double) + (size_t)id * nv * n, Kz, (size_t)nv * n * sizeof(double));
+    memcpy(AT(X->kz, double) + (size_t)id * nv, kz, (size_t)nv * sizeof(double));
+    return id;
+}
+
+/* The stored id of the region of a sorted active set (_Enumerator.region): critical_region, an
+ * identically zero multiplier dropped and the rest tried again, what it leaves finished by the Python.
+ * -1 when there is none (the sets that fail are entered as rejected), < -1 on error. A set met on the
+ * way that is in the table already is taken from there (the same region: critical_region is a function
+ * of the set). */
+static int compute(Explorer *X, const int *key, int k)
+{
+    int set[MAX_N];
+    memcpy(set, key, (size_t)k * sizeof(int));
+    for (;;) {
+        to_mask(X, set, k, X->mask);
+        int e = find(X, X->mask);
+        if (e >= 0) return AT(X->entry_id, int)[e];
+        int status = critical_region(X->pb, set, k, X->out), id;
+        X->lps += X->out->lps;
+        if (status == REGION_WEAK) {
+            int j = 0;
+            for (int i = 0; i < k; i++)
+                if (set[i] != X->out->weak) set[j++] = set[i];
+            k = j;
+            continue;
+        }
+        if (status == REGION_OK) {
+            const Region *o = X->out;
+            id = ex_store(X, set, k, o->facets, o->Gf, o->gf, o->fstart, o->fkind, o->findex, o->outside, o->alpha,
+                          o->lam, o->center, o->radius, o->Kz, o->kz);
+            if (id < 0) return OUT_OF_MEMORY;
+            return id;
+        }
+        id = status == REGION_REJECTED ? -1 : X->finish(set, k, status);
+        if (X->failed) return CALLBACK_FAILED;
+        if (id == -1) {
+            to_mask(X, set, k, X->mask);
+            if (insert(X, X->mask, -1) < 0) return OUT_OF_MEMORY;
+            X->rejected++;
+        }
+        return id;
+    }
+}
+
+/* the entry of the region's own (canonical) active set, or -1 */
+static int own_entry(Explorer *X, int id)
+{
+    to_mask(X, AT(X->keys, int) + AT(X->key_at, int)[id], AT(X->k, int)[id], X->mask);
+    return find(X, X->mask);
+}
+
+/* _known_or_new: the region of an active set, the one found if its region is found, else the stored
+ * one (computed now if new); -1 none, < -1 error. */
+int ex_lookup(Explorer *X, const int *key, int k)
+{
+    to_mask(X, key, k, X->mask);
+    int e = find(X, X->mask), id;
+    if (e >= 0) {
+        id = AT(X->entry_id, int)[e];
+    } else {
+        id = compute(X, key, k);
+        if (id < -1) return id;
+        to_mask(X, key, k, X->mask);
+        if (find(X, X->mask) < 0 && insert(X, X->mask, id) < 0) return OUT_OF_MEMORY;
+    }
+    if (id < 0) return -1;
+    int own = own_entry(X, id);
+    int found = own < 0 ? -1 : AT(X->entry_found, int)[own];
+    return found < 0 ? id : AT(X->order, int)[found];
+}
+
+/* add: the region found (its index among those found, in order), or < 0 (OVER_BUDGET, OUT_OF_MEMORY) */
+int ex_add(Explorer *X, int id)
+{
+    int e = own_entry(X, id);
+    if (e >= 0 && AT(X->entry_found, int)[e] >= 0) return AT(X->entry_found, int)[e];
+    if (X->order.n >= X->max_regions) return OVER_BUDGET;
+    if (e < 0) {
+        e = insert(X, X->mask, id);
+        if (e < 0) return OUT_OF_MEMORY;
+    }
+    int r = TAKE(X->order, 1, int);
+    if (r < 0) return OUT_OF_MEMORY;
+    AT(X->order, int)[r] = id;
+    AT(X->entry_found, int)[e] = r;
+    return r;
+}
+
+/* a neighbour of the facet being crossed, from the cover callback */
+int ex_push(Explorer *X, int r)
+{
+    int at = TAKE(X->list, 1, int);
+    if (at < 0) return OUT_OF_MEMORY;
+    AT(X->list, int)[at] = r;
+    return 0;
+}
+
+/* _Candidate.facing: how many of region a's facets lie on the hyperplane of facet f of region b, reversed
+ * (offsets first), and the first of them in *first */
+static int facing(const Explorer *X, int a, int b, int f, int *first)
+{
+    const int n = X->pb->n, fa = AT(X->facet_at, int)[a], fb = AT(X->facet_at, int)[b] + f;
+    const double *G = AT(X->G, double), *g = AT(X->g, double), *normal = G + (size_t)fb * n;
+    const double lo = -g[fb] - X->close, hi = -g[fb] + X->close;
+    int count = 0;
+    for (int q = 0; q < AT(X->nf, int)[a]; q++) {
+        if (g[fa + q] < lo || g[fa + q] > hi) continue;
+        const double *Gq = G + (size_t)(fa + q) * n;
+        double largest = 0.0;
+        for (int c = 0; c < n; c++) largest = fmax(largest, fabs(Gq[c] + normal[c]));
+        if (largest <= X->close && count++ == 0) *first = q;
+    }
+    return count;
+}
+
+/* an active set with constraint leave (if >= 0) out and join (if >= 0) in, sorted; its size */
+static int step(const int *act, int k, int leave, int join, int *key)
+{
+    int size = 0;
+    for (int i = 0; i < k; i++) {
+        if (join >= 0 && join < act[i]) key[size++] = join, join = -1;
+        if (act[i] != leave) key[size++] = act[i];
+    }
+    if (join >= 0) key[size++] = join;
+    return size;
+}
+
+#define BOUNDARY (-1)
+
+/* _steps across primal facet f (constraint j entering) of region id: BOUNDARY (Farkas), or the sets
+ * across (keys, each of *size), with the rows k of the exchanges in leave (-1: j outside the span) */
+static int steps(const Explorer *X, int id, int f, int (*keys)[MAX_N + 1], int *leave, int *size)
+{
+    const int k = AT(X->k, int)[id], q = AT(X->facet_at, int)[id] + f;
+    const int *act = AT(X->keys, int) + AT(X->key_at, int)[id];
+    const int j = AT(X->tindex, int)[AT(X->tag_at, int)[q]];
+    if (AT(X->outside, unsigned char)[q]) {
+        *size = step(act, k, -1, j, keys[0]);
+        leave[0] = -1;
+        return 1;
+    }
+    const double *alpha = AT(X->alpha, double) + AT(X->alpha_at, int)[id] + (size_t)f * k;
+    int count = 0;
+    for (int i = 0; i < k; i++)
+        if (alpha[i] > X->pb->rank) {
+            *size = step(act, k, act[i], j, keys[count]);
+            leave[count++] = i;
+        }
+    return count ? count : BOUNDARY;
+}
+
+static int boundary(Explorer *X, int id, int f)
+{
+    int at = TAKE(X->boundary, 2, int);
+    if (at < 0) return OUT_OF_MEMORY;
+    AT(X->boundary, int)[at] = id, AT(X->boundary, int)[at + 1] = f;
+    return 0;
+}
+
+static int same(const int *a, int ka, const int *b, int kb)
+{
+    return ka == kb && !memcmp(a, b, (size_t)ka * sizeof(int));
+}
+
+/* _reverse: facet back of found region r faces facet f of the region (id) crossed from it; written
+ * now if crossing it would give that region alone */
+static int reverse(Explorer *X, int r, int id, int back)
+{
+    const int nb = AT(X->order, int)[r], q = AT(X->facet_at, int)[nb] + back;
+    if (AT(X->nb_n, int)[q] || AT(X->tag_n, int)[q] != 1) return 0;
+    const int kind = AT(X->tkind, int)[AT(X->tag_at, int)[q]], i = AT(X->tindex, int)[AT(X->tag_at, int)[q]];
+    int keys[MAX_N][MAX_N + 1], leave[MAX_N], size, count;
+    const int *act = AT(X->keys, int) + AT(X->key_at, int)[nb];
+    if (kind == KIND_DUAL) {
+        size = step(act, AT(X->k, int)[nb], i, -1, keys[0]);
+        count = 1;
+    } else if (kind == KIND_PRIMAL) {
+        count = steps(X, nb, back, keys, leave, &size);
+    } else {
+        return 0;
+    }
+    if (count != 1 || !same(keys[0], size, AT(X->keys, int) + AT(X->key_at, int)[id], AT(X->k, int)[id])) return 0;
+    int at = TAKE(X->nbs, 1, int), own = own_entry(X, id);
+    if (at < 0) return OUT_OF_MEMORY;
+    AT(X->nbs, int)[at] = AT(X->entry_found, int)[own];
+    AT(X->nb_n, int)[q] = 1, AT(X->nb_at, int)[q] = at;
+    return 0;
+}
+
+/* cross: the neighbours across facet f of found region r, into X->list (none: Theta_f's boundary) */
+static int cross(Explorer *X, int r, int f)
+{
+    const int id = AT(X->order, int)[r], q = AT(X->facet_at, int)[id] + f, n = X->pb->n, n1 = n + 1;
+    const int tags = AT(X->tag_n, int)[q], tag = AT(X->tag_at, int)[q];
+    X->list.n = 0;
+    for (int t = 0; t < tags; t++)
+        if (AT(X->tkind, int)[tag + t] == KIND_BOX) return boundary(X, id, f);
+    if (tags == 1) {
+        int keys[MAX_N][MAX_N + 1], leave[MAX_N], size, count, k = AT(X->k, int)[id];
+        const int *act = AT(X->keys, int) + AT(X->key_at, int)[id];
+        if (AT(X->tkind, int)[tag] == KIND_DUAL) {
+            size = step(act, k, AT(X->tindex, int)[tag], -1, keys[0]);
+            count = 1;
+        } else {
+            count = steps(X, id, f, keys, leave, &size);
+            if (count == BOUNDARY) return boundary(X, id, f);
+            if (count > 1) {                 /* the dual ratio test's pieces (_entering) */
+                double ratios[MAX_N * (MAX_N + 1)];
+                unsigned char skip[MAX_N], keep[MAX_N];
+                const double *lam = AT(X->lam, double) + AT(X->lam_at, int)[id];
+                const double *alpha = AT(X->alpha, double) + AT(X->alpha_at, int)[id] + (size_t)f * k;
+                for (int p = 0; p < count; p++) {
+                    for (int c = 0; c < n1; c++) ratios[p * n1 + c] = lam[leave[p] * n1 + c] / alpha[leave[p]];
+                    int row;
+                    to_mask(X, keys[p], size, X->mask);
+                    int e = find(X, X->mask);
+                    skip[p] = 0;
+                    if (e >= 0 && AT(X->entry_id, int)[e] >= 0) {
+                        int nb = ex_lookup(X, keys[p], size);
+                        if (nb < -1) return nb;
+                        skip[p] = nb >= 0 && facing(X, nb, id, f, &row) > 0;
+                    }
+                }
+                const int fa = AT(X->facet_at, int)[id];
+                int lps = exchange_pieces(AT(X->nf, int)[id], n, AT(X->G, double) + (size_t)fa * n, AT(X->g, double) + fa,
+                                          f, AT(X->center, double) + (size_t)id * n, count, ratios, skip, X->margin,
+                                          X->pb->zero_row, X->pb->redundancy, X->pb->feasibility, X->pb->min_radius,
+                                          keep);
+                if (lps < 0) return OUT_OF_MEMORY;
+                X->lps += lps;
+                int kept = 0;
+                for (int p = 0; p < count; p++) {
+                    int width = keep[p] == 2 ? X->width(id, f, count, ratios, p) : keep[p];
+                    if (X->failed) return CALLBACK_FAILED;
+                    if (width) memmove(keys[kept++], keys[p], sizeof(keys[p]));
+                }
+                count = kept;
+            }
+        }
+        if (count > 0) {
+            int nbs[MAX_N], rows = 0, back = 0, all = 1;
+            for (int p = 0; p < count; p++) {
+                nbs[p] = ex_lookup(X, keys[p], size);
+                if (nbs[p] < -1) return nbs[p];
+            }
+            for (int p = count - 1; p >= 0 && all; p--) {     /* the first last: its rows and facet back */
+                rows = nbs[p] < 0 ? 0 : facing(X, nbs[p], id, f, &back);
+                all = rows > 0;
+            }
+            if (all) {
+                for (int p = 0; p < count; p++) {
+                    int found = ex_add(X, nbs[p]), known = 0;
+                    if (found < 0) return found;
+                    for (int l = 0; l < X->list.n; l++) known |= AT(X->list, int)[l] == found;
+                    if (!known && ex_push(X, found) < 0) return OUT_OF_MEMORY;
+                }
+                return X->list.n == 1 && rows == 1 ? reverse(X, AT(X->list, int)[0], id, back) : 0;
+            }
+        }
+    }
+    X->cover(r, f);
+    return X->failed ? CALLBACK_FAILED : 0;
+}
+
+/* run: crosses the unresolved facets of up to budget regions in order. Returns 1 when every region
+ * found is crossed, 0 when more are left, < 0 on error. */
+int ex_explore(Explorer *X, int budget)
+{
+    for (; X->head < X->order.n && budget > 0; budget--) {
+        int r = X->head++;
+        for (int f = 0; f < AT(X->nf, int)[AT(X->order, int)[r]]; f++) {
+            if (AT(X->nb_n, int)[AT(X->facet_at, int)[AT(X->order, int)[r]] + f]) continue;
+            int status = cross(X, r, f);
+            if (status < 0) return status;
+            if (!X->list.n) continue;
+            int at = TAKE(X->nbs, X->list.n, int), q = AT(X->facet_at, int)[AT(X->order, int)[r]] + f;
+            if (at < 0) return OUT_OF_MEMORY;
+            memcpy(AT(X->nbs, int) + at, AT(X->list, int), (size_t)X->list.n * sizeof(int));
+            AT(X->nb_n, int)[q] = X->list.n, AT(X->nb_at, int)[q] = at;
+        }
+    }
+    return X->head >= X->order.n;
+}
+
+Explorer *ex_new(const Problem *pb, Region *out, int max_regions, double margin, double close, Finish finish,
+                 Cover cover, Width width)
+{
+    Explorer *X = calloc(1, sizeof(Explorer));
+    if (X == NULL) return NULL;
+    X->pb = pb, X->out = out, X->max_regions = max_regions, X->margin = margin, X->close = close;
+    X->finish = finish, X->cover = cover, X->width = width;
+    X->words = (pb->m + 63) / 64 > 0 ? (pb->m + 63) / 64 : 1;
+    X->slots = 1024;
+    X->slot = calloc((size_t)X->slots, sizeof(int));
+    X->mask = calloc((size_t)X->words, sizeof(uint64_t));
+    if (X->slot == NULL || X->mask == NULL) {
+        free(X->slot);
+        free(X->mask);
+        free(X);
+        return NULL;
+    }
+    return X;
+}
+
+void ex_free(Explorer *X)
+{
+    if (X == NULL) return;
+    Pool *pools[] = {&X->k, &X->nf, &X->key_at, &X->facet_at, &X->lam_at, &X->alpha_at, &X->radius, &X->center,
+                     &X->Kz, &X->kz, &X->keys, &X->G, &X->g, &X->outside, &X->tag_n, &X->tag_at, &X->nb_n,
+                     &X->nb_at, &X->tkind, &X->tindex, &X->lam, &X->alpha, &X->nbs, &X->order, &X->boundary,
+                     &X->list, &X->masks, &X->entry_id, &X->entry_found};
+    for (size_t p = 0; p < sizeof(pools) / sizeof(pools[0]); p++) free(pools[p]->data);
+    free(X->slot);
+    free(X->mask);
+    free(X);
+}
