@@ -6,7 +6,7 @@
  * when c lies in the span of the working set, drop a row of negative multiplier, or stop (optimal, the
  * multipliers are a dual certificate). Bland's rule (smallest index) on both choices prevents cycling.
  * The working set has at most n rows and n is small (<= ~10): its orthonormal basis grows by one
- * Gram-Schmidt step per row added and is recomputed when a row leaves.
+ * Gram-Schmidt step per row added and is recomputed from the row that leaves on.
  *
  * The library is loaded with ctypes (empc/mpqp/kernel.py); the module init only makes it importable.
  */
@@ -152,8 +152,8 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
         working[W[drop]] = 0;
         for (int j = drop; j < k - 1; j++) W[j] = W[j + 1];
         k--;
-        int rebuilt = 1;                  /* the basis of the rows left, from scratch */
-        for (int j = 0; j < k && rebuilt; j++) rebuilt = append(n, j, A + (size_t)W[j] * n, Q, R);
+        int rebuilt = 1;                  /* the basis of the rows after it (those before keep theirs) */
+        for (int j = drop; j < k && rebuilt; j++) rebuilt = append(n, j, A + (size_t)W[j] * n, Q, R);
         if (!rebuilt) {
             status = LP_DEPENDENT;
             break;
