@@ -28,7 +28,7 @@ typedef struct {
     int n, cap;           /* elements used, allocated */
 } Pool;
 
-/* The pools, read by the Python (kernel.py mirrors this struct's head up to rejected). Per stored region
+/* The pools, read by the Python (kernel.py mirrors this struct's head up to failed). Per stored region
  * (id): its active set's size and offset in keys, its facets' count and offset in the facet pools, the
  * offsets of its multipliers (lam, k x (n + 1)) and of its facets' alpha (nf x k), its ball, its law.
  * Per facet: the row G t <= g, the tags (count, offset in tkind / tindex), whether its entering
@@ -176,7 +176,7 @@ int ex_store(Explorer *X, const int *key, int k, int nf, const double *G, const 
  * of the set). */
 static int compute(Explorer *X, const int *key, int k)
 {
-    int set[MAX_N];
+    int set[MAX_N + 1];                  /* a set entering one constraint may exceed nv: rejected */
     memcpy(set, key, (size_t)k * sizeof(int));
     for (;;) {
         to_mask(X, set, k, X->mask);
@@ -376,8 +376,9 @@ static int cross(Explorer *X, int r, int f)
                 unsigned char skip[MAX_N], keep[MAX_N];
                 const double *lam = AT(X->lam, double) + AT(X->lam_at, int)[id];
                 const double *alpha = AT(X->alpha, double) + AT(X->alpha_at, int)[id] + (size_t)f * k;
-                for (int p = 0; p < count; p++) {
+                for (int p = 0; p < count; p++)
                     for (int c = 0; c < n1; c++) ratios[p * n1 + c] = lam[leave[p] * n1 + c] / alpha[leave[p]];
+                for (int p = 0; p < count; p++) {     /* a region known already with the facet reversed */
                     int row;
                     to_mask(X, keys[p], size, X->mask);
                     int e = find(X, X->mask);

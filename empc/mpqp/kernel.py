@@ -4,9 +4,9 @@ single LPs from a feasible point (Chebyshev balls), and the exploration across t
 (:class:`Explorer`), which calls back into the Python for what it leaves.
 
 ``_lp`` is an optional extension module, built by ``pip install`` where a C compiler is available;
-without it :data:`KERNEL` is None and the enumerator computes each region in Python, its LPs one by one
-with DAQP (:mod:`empc.mpqp.polytope`): the same regions, facets and laws, at 2-5x the time on POP mpQP1
-problems of 60-1,047 regions.
+without it :data:`KERNEL` is None and the enumerator computes each region and explores in Python, its
+LPs one by one with DAQP (:mod:`empc.mpqp.polytope`): the same regions, facets and laws, at 4-10x the time
+on POP mpQP1 problems of 679-21,295 regions.
 """
 
 from __future__ import annotations
@@ -228,10 +228,13 @@ class Explorer:
         self.state = ctypes.cast(self._x, ctypes.POINTER(_ExplorerState)).contents
         self._key = np.empty(region.problem.m + 1, np.intc)
 
-    def __del__(self):
+    def close(self):
+        """Free the C's pools (the regions are copied out by :meth:`stacked`)."""
         if getattr(self, "_x", None):
             self._lib.ex_free(self._x)
-            self._x = None
+            self._x = self.state = None
+
+    __del__ = close
 
     def _guard(self, call):
         """call for the C: an exception it raises is kept, to be raised where the C returns."""

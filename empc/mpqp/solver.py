@@ -576,6 +576,9 @@ class _Enumerator:
     def rejected_count(self):
         return len(self.rejected)
 
+    def close(self):
+        """Release what the enumeration holds outside Python (nothing here)."""
+
     def stacked(self):
         """The regions found, stacked: their facets G t <= g (region r's rows bounds[r]:bounds[r + 1]),
         laws z = Kz t + kz, Chebyshev centres and radii, active sets and neighbours."""
@@ -599,11 +602,12 @@ class _Enumerator:
         rows = np.unique(np.vstack([np.hstack([np.eye(self.n), np.ones((self.n, 1))]),
                                     np.hstack([-np.eye(self.n), np.ones((self.n, 1))])] + [r[None] for r in self.boundary]),
                          axis=0)             # facets are found once from each region beside them
-        # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel takes
-        # (in the same order), before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
-        order = np.argsort(rows[:, -1], kind="stable")
-        rows = rows[np.sort(order[np.unique(np.round(rows[order, :-1] / tol.SAME_HYPERPLANE), axis=0,
-                                            return_index=True)[1]])]
+        if len(rows) > 256:
+            # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel
+            # takes, before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
+            order = np.argsort(rows[:, -1], kind="stable")
+            rows = rows[np.sort(order[np.unique(np.round(rows[order, :-1] / tol.SAME_HYPERPLANE), axis=0,
+                                                return_index=True)[1]])]
         groups = group_parallel(rows[:, :-1], rows[:, -1])
         reps = np.array([grp[0] for grp in groups], dtype=int)
         Gf, gf = rows[reps, :-1], rows[reps, -1]
@@ -658,6 +662,9 @@ class _CompiledEnumerator(_Enumerator):
 
     def rejected_count(self):
         return self.explorer.state.rejected
+
+    def close(self):
+        self.explorer.close()
 
     def _finish(self, key, status):
         """A region critical_region left to the Python, stored: its id, or -1 if it has none."""
@@ -758,8 +765,10 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
         kernel = polytope.KERNEL
         compiled = COMPILED_EXPLORATION and kernel is not None and max(problem.n_z, problem.n_theta + 1) <= kernel.max_n
         enumerator = (_CompiledEnumerator if compiled else _Enumerator)(problem, max_regions, progress)
-        elapsed = enumerator.run()
-        return enumerator.partition(elapsed)
+        try:
+            return enumerator.partition(enumerator.run())
+        finally:
+            enumerator.close()
 
 
 def _print_progress(info):
