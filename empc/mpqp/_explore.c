@@ -390,10 +390,10 @@ static int cross(Explorer *X, int r, int f)
                     }
                 }
                 const int fa = AT(X->facet_at, int)[id];
-                int lps = exchange_pieces(AT(X->nf, int)[id], n, AT(X->G, double) + (size_t)fa * n, AT(X->g, double) + fa,
-                                          f, AT(X->center, double) + (size_t)id * n, count, ratios, skip, X->margin,
-                                          X->pb->zero_row, X->pb->redundancy, X->pb->feasibility, X->pb->min_radius,
-                                          keep);
+                int lps = exchange_pieces(AT(X->nf, int)[id], n, AT(X->G, double) + (size_t)fa * n,
+                                          AT(X->g, double) + fa, f, AT(X->center, double) + (size_t)id * n, count,
+                                          ratios, skip, X->margin, X->pb->zero_row, X->pb->redundancy,
+                                          X->pb->feasibility, X->pb->min_radius, keep);
                 if (lps < 0) return OUT_OF_MEMORY;
                 X->lps += lps;
                 int kept = 0;

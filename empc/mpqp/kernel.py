@@ -327,6 +327,7 @@ class Explorer:
         return int(self._pool("order", r, 1)[0])
 
     def region(self, id) -> StoredRegion:
+        """Stored region ``id``, copied."""
         (k, nf, key_at, facet_at), n, nv = (int(self._pool(name, id, 1)[0]) for name in
                                             ("k", "nf", "key_at", "facet_at")), self.n, self.nv
         return StoredRegion(id, tuple(self._pool("keys", key_at, k).tolist()),
@@ -343,7 +344,8 @@ class Explorer:
         rows = np.repeat(facet_at - bounds[:-1], nf) + np.arange(bounds[-1])    # their facets in the pools
         G, g = self._pool("G").reshape(-1, n)[rows], self._pool("g")[rows]
         k, key_at, keys = self._pool("k").tolist(), self._pool("key_at").tolist(), self._pool("keys").tolist()
-        nb_n, nb_at, nbs = self._pool("nb_n")[rows].tolist(), self._pool("nb_at")[rows].tolist(), self._pool("nbs").tolist()
+        nb_n, nb_at = self._pool("nb_n")[rows].tolist(), self._pool("nb_at")[rows].tolist()
+        nbs = self._pool("nbs").tolist()
         ids, edges = order.tolist(), bounds.tolist()
         actives = [tuple(keys[key_at[id]:key_at[id] + k[id]]) for id in ids]
         neighbours = [tuple(tuple(nbs[nb_at[q]:nb_at[q] + nb_n[q]]) for q in range(edges[r], edges[r + 1]))
