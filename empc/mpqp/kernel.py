@@ -348,8 +348,8 @@ class Explorer:
         nbs = self._pool("nbs").tolist()
         ids, edges = order.tolist(), bounds.tolist()
         actives = [tuple(keys[key_at[id]:key_at[id] + k[id]]) for id in ids]
-        neighbours = [tuple(tuple(nbs[nb_at[q]:nb_at[q] + nb_n[q]]) for q in range(edges[r], edges[r + 1]))
-                      for r in range(len(ids))]
+        per_facet = [tuple(nbs[at:at + count]) for at, count in zip(nb_at, nb_n)]
+        neighbours = [tuple(per_facet[a:b]) for a, b in zip(edges, edges[1:])]
         return (G, g, bounds, self._pool("Kz").reshape(-1, nv, n)[order], self._pool("kz").reshape(-1, nv)[order],
                 self._pool("center").reshape(-1, n)[order], self._pool("radius")[order].tolist(), actives, neighbours)
 

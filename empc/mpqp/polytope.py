@@ -326,14 +326,13 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     m, n = G.shape
     slack = g - G @ center
     gram = G @ G.T
-    # hit[j, i]: where the ray along G_i meets row j
+    # hit[j, i]: where the ray along G_i meets row j; each ray's nearest hit, and the next once it is
+    # taken off (two passes: np.partition took 3.5x as long on Theta_f's 3,359 rows of pop_mpqp1_088)
     hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
-    first = hit.argmin(axis=0)
-    if m > 1:
-        hit.partition(1, axis=0)              # in place: rows 0 and 1 now each ray's two nearest hits
-        alone = (hit[1] - hit[0] > 1e-9 * (1.0 + np.abs(hit[0]))) & np.isfinite(hit[0])
-    else:
-        alone = np.isfinite(hit[0])
+    first, rays = hit.argmin(axis=0), np.arange(m)
+    nearest = hit[first, rays]
+    hit[first, rays] = np.inf
+    alone = (hit.min(axis=0) - nearest > 1e-9 * (1.0 + np.abs(nearest))) & np.isfinite(nearest)
     facet = np.zeros(m, dtype=bool)
     facet[first[alone]] = True
     if KERNEL is None and 2 <= n <= QHULL_MAX_DIM and _min(slack) >= QHULL_MIN_SLACK:
