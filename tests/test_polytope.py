@@ -235,6 +235,27 @@ def test_kernel_lp_matches_highs_and_certifies_its_optimum(n):
         assert y @ b == pytest.approx(expected, abs=1e-8)
 
 
+@pytest.mark.parametrize("in_box", [False, True])
+def test_minimal_form_of_many_rows_matches_highs(in_box):
+    """1,300 rows in 3-D (the rays and the box test in blocks of 512 rows, as for a large Theta_f):
+    with 300 random tangent planes of a ball (facets) and 1,000 rows beyond them (redundant), the rows
+    kept are exactly those some point of the others' polytope lies more than 1e-9 beyond."""
+    rng = np.random.default_rng(5)
+    normals = unit_rows(rng, 1300, 3)
+    G, g = normals, np.concatenate([np.full(300, 0.5), 0.5 + rng.uniform(0.05, 0.5, 1000)])
+    lp = LPCounter()
+    centre, _ = chebyshev(lp, G, g)
+    kept = set(minimal_form(lp, G, g, centre, in_box=in_box).tolist())
+    facets = 0
+    for i in range(len(g)):
+        relaxed = g + np.eye(1, len(g), i).ravel()
+        res = linprog(-G[i], A_ub=G, b_ub=relaxed, bounds=[(None, None)] * 3, method="highs")
+        facet = -res.fun > g[i] + 1e-9
+        facets += facet
+        assert (i in kept) == facet, (i, -res.fun - g[i])
+    assert 100 < facets < 1300
+
+
 @pytest.mark.parametrize("n", [1, 3, 6])
 def test_rows_implied_in_the_box_are_redundant_by_the_margin(n):
     """Every row that _implied_in_box reports lies at least its margin inside the polytope of the
@@ -244,7 +265,7 @@ def test_rows_implied_in_the_box_are_redundant_by_the_margin(n):
     for trial in range(20):
         G, g, _ = polytope(rng, 6 * n, n)
         rows = np.arange(len(g))
-        implied = _implied_in_box(G, g, G @ G.T, rows, margin=1e-6)
+        implied = _implied_in_box(G, g, rows, margin=1e-6)
         reported += implied.sum()
         for i in rows[implied]:
             others = rows != i

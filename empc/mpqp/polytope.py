@@ -325,14 +325,17 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     """
     m, n = G.shape
     slack = g - G @ center
-    gram = G @ G.T
-    # hit[j, i]: where the ray along G_i meets row j; each ray's nearest hit, and the next once it is
-    # taken off (two passes: np.partition took 3.5x as long on Theta_f's 3,359 rows of pop_mpqp1_088)
-    hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
-    first, rays = hit.argmin(axis=0), np.arange(m)
-    nearest = hit[first, rays]
-    hit[first, rays] = np.inf
-    alone = (hit.min(axis=0) - nearest > 1e-9 * (1.0 + np.abs(nearest))) & np.isfinite(nearest)
+    first, alone = np.empty(m, dtype=np.intp), np.empty(m, dtype=bool)
+    for rays in _blocks(m):
+        # hit[j, i]: where the ray along G_i meets row j; each ray's nearest hit, and the next once it
+        # is taken off (two passes: np.partition took 3.5x as long on Theta_f's 3,359 rows of
+        # pop_mpqp1_088)
+        gram = G @ G[rays].T
+        hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
+        nearest, cols = hit.argmin(axis=0), np.arange(len(rays))
+        first[rays], nearest = nearest, hit[nearest, cols]
+        hit[first[rays], cols] = np.inf
+        alone[rays] = (hit.min(axis=0) - nearest > 1e-9 * (1.0 + np.abs(nearest))) & np.isfinite(nearest)
     facet = np.zeros(m, dtype=bool)
     facet[first[alone]] = True
     if KERNEL is None and 2 <= n <= QHULL_MAX_DIM and _min(slack) >= QHULL_MIN_SLACK:
@@ -344,7 +347,9 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     keep = np.ones(m, dtype=np.uint8)
     bound = g.copy()                          # rows found redundant are switched off (infinite bound)
     undecided = (~facet).nonzero()[0]
-    implied = _implied_in_box(G, g, gram, undecided) if in_box else np.zeros(len(undecided), dtype=bool)
+    implied = np.zeros(len(undecided), dtype=bool)
+    for part in _blocks(len(undecided)) if in_box else ():
+        implied[part] = _implied_in_box(G, g, undecided[part])
     if KERNEL is None:
         _decide_rows(lp, G, g, undecided, implied, bound, keep)
     else:
@@ -410,12 +415,18 @@ def _qhull_facets(G, g, center):
     return found
 
 
-def _implied_in_box(G, g, gram, rows, margin=1e3 * tol.REDUNDANCY):
+def _blocks(m, size=512):
+    """Index ranges of at most ``size`` covering range(m): the minimal form's Gram rows, m x size at a
+    time (a Theta_f of 10^4 facets would otherwise hold gigabytes)."""
+    return [np.arange(start, min(m, start + size)) for start in range(0, m, size)]
+
+
+def _implied_in_box(G, g, rows, margin=1e3 * tol.REDUNDANCY):
     """Which of ``rows`` the box [-1, 1]^n and one other row j imply by ``margin`` (well above the
     LP's tolerances, so an LP finds these rows redundant too). For x in the box with G_j x <= g_j
     and any mu >= 0, G_i x = mu G_j x + (G_i - mu G_j) x <= mu g_j + |G_i - mu G_j|_1 (weak duality);
     j is the row most aligned with i, and mu = G_i'G_j, the coefficient of G_i's projection on it."""
-    aligned = gram[rows]
+    aligned = G[rows] @ G.T
     aligned[np.arange(len(rows)), rows] = -np.inf
     j = np.argmax(aligned, axis=1)
     mu = np.maximum(aligned[np.arange(len(rows)), j], 0.0)
