@@ -332,8 +332,8 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
         # pop_mpqp1_088)
         gram = G @ G[rays].T
         hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
-        nearest, cols = hit.argmin(axis=0), np.arange(len(rays))
-        first[rays], nearest = nearest, hit[nearest, cols]
+        first[rays], cols = hit.argmin(axis=0), np.arange(len(rays))
+        nearest = hit[first[rays], cols]
         hit[first[rays], cols] = np.inf
         alone[rays] = (hit.min(axis=0) - nearest > 1e-9 * (1.0 + np.abs(nearest))) & np.isfinite(nearest)
     facet = np.zeros(m, dtype=bool)

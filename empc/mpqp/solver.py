@@ -99,9 +99,8 @@ class _Enumerator:
         self.fallbacks = 0
         self.unresolved = 0
         self._least_distance_form(problem)
-        kernel = polytope.KERNEL           # the compiled region, where built (its sizes bounded)
-        self.kernel = None if kernel is None or max(self.M.shape[1], self.n + 1) > kernel.max_n else \
-            RegionKernel(kernel, self.M, self.dD, self.usable, self.L, self.Hinv_F, self.Hinv_f)
+        self.kernel = RegionKernel(polytope.KERNEL, self.M, self.dD, self.usable, self.L, self.Hinv_F,
+                                   self.Hinv_f) if _kernel_fits(problem) else None
         self.found: dict[tuple, int] = {}
         self.rejected: set[tuple] = set()
         self.candidates: dict[tuple, _Candidate] = {}   # regions computed, not yet found
@@ -654,10 +653,10 @@ class _CompiledEnumerator(_Enumerator):
             last_report = self._report(started, last_report, state.order.n, state.order.n - state.head,
                                        self.lp.count + state.lps)
         self.lp.count += state.lps
+        self.boundary += self.explorer.boundary()
         return time.perf_counter() - started
 
     def stacked(self):
-        self.boundary += self.explorer.boundary()
         return self.explorer.stacked()
 
     def rejected_count(self):
@@ -682,6 +681,12 @@ class _CompiledEnumerator(_Enumerator):
 
     def _width(self, id, f, ratios, k):
         return self._piece_has_width(self._region_by_id(id), f, ratios, k)
+
+
+def _kernel_fits(problem: MPQP):
+    """Whether the compiled kernel is built and takes the problem's sizes (n_z and n_theta + 1)."""
+    kernel = polytope.KERNEL
+    return kernel is not None and max(problem.n_z, problem.n_theta + 1) <= kernel.max_n
 
 
 def _on_plane(G, g, x0, N):
@@ -762,8 +767,7 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
     if progress is True:
         progress = _print_progress
     with one_blas_thread():
-        kernel = polytope.KERNEL
-        compiled = COMPILED_EXPLORATION and kernel is not None and max(problem.n_z, problem.n_theta + 1) <= kernel.max_n
+        compiled = COMPILED_EXPLORATION and _kernel_fits(problem)
         enumerator = (_CompiledEnumerator if compiled else _Enumerator)(problem, max_regions, progress)
         try:
             return enumerator.partition(enumerator.run())
