@@ -292,6 +292,26 @@ REGION_CASES = {
 }
 
 
+def test_feasible_set_holds_every_region_and_feasible_theta():
+    """Theta_f's rows hold on the whole feasible set: on pop_mpqp1_040 a point-wise cover meets the
+    boundary at a piece near a corner of Theta_f, and that facet's row, taken as a facet of Theta_f,
+    cut off regions; such rows are kept only where an LP over the QP's feasible (z, theta) proves them.
+    Every region's centre and every theta at which the QP is feasible lies in Theta_f; one where it is
+    infeasible lies outside."""
+    problem = pop_problem(39)
+    partition = solve_mpqp(problem)
+    assert partition.stats["fallback_facets"] > 0
+    E, e = partition.feasible_set
+    centers = np.array([region.center for region in partition])
+    assert np.max(centers @ E.T - e) <= 1e-9
+    rng = np.random.default_rng(3)
+    thetas = rng.uniform(problem.lb, problem.ub, (300, problem.n_theta))
+    feasible = np.array([solve_qp(problem, theta)[1] == "optimal" for theta in thetas])
+    margin = np.max(thetas @ E.T - e, axis=1)
+    clear = np.abs(margin) > 1e-7
+    assert feasible.any() and np.array_equal(feasible[clear], margin[clear] < 0)
+
+
 @pytest.mark.parametrize("case", sorted(REGION_CASES))
 def test_compiled_region_is_the_python_region(case):
     """critical_region in C against the enumerator's Python for the same active sets: every region of

@@ -310,7 +310,7 @@ QHULL_MAX_DIM = 6
 QHULL_MIN_SLACK = 1e-6
 
 
-def minimal_form(lp: LPCounter, G, g, center, in_box=False):
+def minimal_form(lp: LPCounter, G, g, center, in_box=False, facets=None):
     """Indices of the non-redundant rows of {G x <= g} (unit-norm rows, no duplicates, bounded).
 
     Rays from the interior point ``center`` along each row's normal find most facets without an LP:
@@ -321,23 +321,24 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False):
     concluded only from a proof, the multipliers' Farkas certificate (:func:`_proves_bound`, or the
     kernel's exact multipliers) or HiGHS's optimum, since an approximate optimum may fall short of the
     maximum. With ``in_box`` (the set lies in [-1, 1]^n) rows that the box and one other row imply by
-    a margin (:func:`_implied_in_box`) are dropped without their LP.
+    a margin (:func:`_implied_in_box`) are dropped without their LP. ``facets`` (boolean, optional)
+    marks rows known to be facets: they cost no ray and no LP.
     """
     m, n = G.shape
     slack = g - G @ center
-    first, alone = np.empty(m, dtype=np.intp), np.empty(m, dtype=bool)
-    for rays in _blocks(m):
+    facet = np.zeros(m, dtype=bool) if facets is None else np.array(facets, dtype=bool)
+    unknown = (~facet).nonzero()[0]
+    for part in _blocks(len(unknown)):
         # hit[j, i]: where the ray along G_i meets row j; each ray's nearest hit, and the next once it
         # is taken off (two passes: np.partition took 3.5x as long on Theta_f's 3,359 rows of
         # pop_mpqp1_088)
-        gram = G @ G[rays].T
+        gram = G @ G[unknown[part]].T
         hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
-        first[rays], cols = hit.argmin(axis=0), np.arange(len(rays))
-        nearest = hit[first[rays], cols]
-        hit[first[rays], cols] = np.inf
-        alone[rays] = (hit.min(axis=0) - nearest > 1e-9 * (1.0 + np.abs(nearest))) & np.isfinite(nearest)
-    facet = np.zeros(m, dtype=bool)
-    facet[first[alone]] = True
+        first, cols = hit.argmin(axis=0), np.arange(len(part))
+        nearest = hit[first, cols]
+        hit[first, cols] = np.inf
+        alone = (hit.min(axis=0) - nearest > 1e-9 * (1.0 + np.abs(nearest))) & np.isfinite(nearest)
+        facet[first[alone]] = True
     if KERNEL is None and 2 <= n <= QHULL_MAX_DIM and _min(slack) >= QHULL_MIN_SLACK:
         found = _qhull_facets(G, g, center)
         if found is not None and found[facet].all():

@@ -106,7 +106,12 @@ class _Enumerator:
         self.candidates: dict[tuple, _Candidate] = {}   # regions computed, not yet found
         self.regions: list[_Candidate] = []
         self.neighbours: list[list[tuple[int, ...]]] = []
-        self.boundary: list[np.ndarray] = []          # rows [G | g] of Theta_f facets found, in t
+        # rows [G | g] in t of Theta_f's facets: a box facet, or one where a Farkas certificate (_steps)
+        # bounds Theta_f (a support hyperplane along a whole facet of a region: a facet of Theta_f);
+        # and the facets where a point-wise cover met the boundary at a piece, candidates only (a
+        # piece near a corner of Theta_f: on pop_mpqp1_007 such rows cut off 2,778 regions' centres)
+        self.boundary: list[np.ndarray] = []
+        self.boundary_at_points: list[np.ndarray] = []
         self.rng = np.random.default_rng(0)
 
     # -- the scaled least-distance problem -----------------------------------------------------------
@@ -515,7 +520,8 @@ class _Enumerator:
             seen.add(spot)
             depth = self._feasible_depth(center, normal)
             if depth <= tol.DEPTH:
-                self.boundary.append(np.append(normal, offset))    # the whole facet bounds Theta_f
+                # infeasible just beyond: the facet is taken to bound Theta_f, a candidate row (partition)
+                self.boundary_at_points.append(np.append(normal, offset))
                 return tuple(found)
             nb = self._step_across(center, normal, offset, depth, radius)
             if nb is None:
@@ -598,25 +604,41 @@ class _Enumerator:
         regions = [Region(E=E[a:b], e=e[a:b], K=K[r], k=k[r], active=actives[r], neighbours=neighbours[r],
                           center=centers[r], radius=radii[r])
                    for r, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist()))]
-        rows = np.unique(np.vstack([np.hstack([np.eye(self.n), np.ones((self.n, 1))]),
-                                    np.hstack([-np.eye(self.n), np.ones((self.n, 1))])] + [r[None] for r in self.boundary]),
-                         axis=0)             # facets are found once from each region beside them
+        box = np.hstack([np.vstack([np.eye(self.n), -np.eye(self.n)]), np.ones((2 * self.n, 1))])
+        at_points = np.unique(np.reshape(self.boundary_at_points, (-1, self.n + 1)), axis=0)
+        at_points = at_points[[self._bounds_theta_f(row) for row in at_points]]
+        # [G | g | 0] for the certified facets, [G | g | 1] for the rest; unique (facets are found once
+        # from each region beside them) sorts a certified row before its copy
+        rows = np.unique(np.vstack([np.hstack([r, [0.0]]) for r in self.boundary] +
+                                   [np.hstack([np.vstack([at_points, box]),
+                                               np.ones((len(at_points) + 2 * self.n, 1))])]), axis=0)
         if len(rows) > 256:
             # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel
             # takes, before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
-            order = np.argsort(rows[:, -1], kind="stable")
-            rows = rows[np.sort(order[np.unique(np.round(rows[order, :-1] / tol.SAME_HYPERPLANE), axis=0,
+            order = np.argsort(rows[:, -2], kind="stable")
+            rows = rows[np.sort(order[np.unique(np.round(rows[order, :-2] / tol.SAME_HYPERPLANE), axis=0,
                                                 return_index=True)[1]])]
-        groups = group_parallel(rows[:, :-1], rows[:, -1])
+        groups = group_parallel(rows[:, :-2], rows[:, -2])
         reps = np.array([grp[0] for grp in groups], dtype=int)
-        Gf, gf = rows[reps, :-1], rows[reps, -1]
+        Gf, gf = rows[reps, :-2], rows[reps, -2]
         center, _ = chebyshev(self.lp, Gf, gf)
-        keep = minimal_form(self.lp, Gf, gf, center, in_box=True)
+        keep = minimal_form(self.lp, Gf, gf, center, in_box=True, facets=rows[reps, -1] == 0.0)
         feasible = _to_theta(Gf[keep], gf[keep], c, s)
         stats = {"regions": len(regions), "lps": self.lp.count, "exact_lps": self.lp.exact,
                  "qps": self.qp_count, "fallback_facets": self.fallbacks, "unresolved_pieces": self.unresolved,
                  "rejected_active_sets": self.rejected_count(), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
+
+
+    def _bounds_theta_f(self, row):
+        """Whether G t <= g (row [G, g]) holds on all of Theta_f, to DEPTH: max G t over the QP's
+        feasible (z, t) in the box, one exact LP."""
+        n, nz = self.n, self.M.shape[1]
+        A_ub = np.vstack([np.hstack([self.M, -self.D]),
+                          np.hstack([np.zeros((2 * n, nz)), np.vstack([np.eye(n), -np.eye(n)])])])
+        b_ub = np.concatenate([self.d, np.ones(2 * n)])
+        x = self.lp.solve(np.concatenate([np.zeros(nz), -row[:n]]), A_ub, b_ub, exact=True)
+        return x is not None and row[:n] @ x[nz:] <= row[n] + tol.DEPTH
 
 
 class _CompiledEnumerator(_Enumerator):
