@@ -31,6 +31,17 @@ static double dot(int n, const double *a, const double *b)
     return s;
 }
 
+/* Av = A v for A by columns (At, m x n column-major): each entry summed over l in order, as dot sums a
+ * row, but the rows side by side rather than one chain of additions after another. */
+static void times(int m, int n, const double *At, const double *v, double *Av)
+{
+    for (int i = 0; i < m; i++) Av[i] = 0.0;
+    for (int l = 0; l < n; l++) {
+        const double *column = At + (size_t)l * m, vl = v[l];
+        for (int i = 0; i < m; i++) Av[i] += column[i] * vl;
+    }
+}
+
 /* Appends row a to the orthonormal basis Q (n x k, column j at Q + j n) of the working set, with
  * column k of R (stride MAX_N, A_W' = Q R): Gram-Schmidt, twice. Returns 0 if a is (numerically)
  * dependent on the columns of Q. */
@@ -66,19 +77,18 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
     int W[MAX_N], k = 0, status = LP_ITERATIONS;
     double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], qc[MAX_N], z[MAX_N];
     if (n > MAX_N) return LP_ITERATIONS;
-    double *slack = malloc(2 * (size_t)m * sizeof(double));
+    double *slack = malloc((2 + (size_t)n) * (size_t)m * sizeof(double));
     unsigned char *working = calloc((size_t)m, 1);
     if (slack == NULL || working == NULL) {
         free(slack);
         free(working);
         return LP_ITERATIONS;
     }
-    double *ad = slack + m;
+    double *ad = slack + m, *At = ad + m;                /* A by columns, for times */
     for (int i = 0; i < m; i++) {
         const double *a = A + (size_t)i * n;
-        double ax = 0.0;
-        for (int l = 0; l < n; l++) ax += a[l] * x[l];
-        slack[i] = b[i] - ax;
+        for (int l = 0; l < n; l++) At[(size_t)l * m + i] = a[l];
+        slack[i] = b[i] - dot(n, a, x);
     }
     double cnorm = 0.0;
     for (int l = 0; l < n; l++) cnorm += c[l] * c[l];
@@ -100,17 +110,14 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
             /* ratio test along d; rows almost parallel to d do not block */
             int block = -1;
             double step = INFINITY;
-            for (int i = 0; i < m; i++) {
-                const double *a = A + (size_t)i * n;
-                double s = 0.0;
-                for (int l = 0; l < n; l++) s += a[l] * d[l];
-                ad[i] = s;
-                if (working[i] || s <= 1e-9 * dnorm) continue;
-                double t = slack[i] > 0.0 ? slack[i] / s : 0.0;
-                if (t < step) {
-                    step = t;
-                    block = i;
-                }
+            const double parallel = 1e-9 * dnorm;
+            times(m, n, At, d, ad);
+            for (int i = 0; i < m; i++) {       /* without branches: which rows block is unpredictable */
+                double s = ad[i], t = slack[i] > 0.0 ? slack[i] / s : 0.0;
+                t = working[i] || s <= parallel ? INFINITY : t;
+                int first = t < step;
+                step = first ? t : step;
+                block = first ? i : block;
             }
             if (block < 0) {
                 status = LP_UNBOUNDED;
