@@ -146,7 +146,7 @@ def ppopt_program(problem):
 def ppopt_partition(problem, solution):
     """PPOPT's critical regions as an empc Partition, for :func:`sample_partition`, which uses only
     ``locate`` and the laws: no neighbours, centres or active sets (PPOPT numbers the constraints of its
-    reduced program), and the box stands in for the feasible set."""
+    reduced program), and the box stands in for the feasible set (not checked)."""
     n = problem.n_theta
     regions = []
     for cr in solution.critical_regions:
@@ -221,7 +221,7 @@ def _child(tool, problem, timeout, samples, conn, clock):
         elapsed = (now() - start) / runs
         partition = result if tool == "empc" else ppopt_partition(problem, result)
         conn.send({"status": "done", "time": elapsed, "regions": len(partition)})
-        check = sample_partition(partition, samples)
+        check = sample_partition(partition, samples, feasible_set=tool == "empc")    # PPOPT gives no Theta_f
         conn.send({"feasible": check["feasible"], "mismatches": check["mismatches"],
                    "max_error": check["max_relative_error"]})
     except _Timeout:

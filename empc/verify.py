@@ -18,11 +18,12 @@ from .errors import EmpcError
 from .mpqp.qp import solve_qp
 
 
-def sample_partition(partition, samples, seed=0):
+def sample_partition(partition, samples, seed=0, feasible_set=True):
     """Compare a partition with the online QP (clarabel) at uniform random theta in the box.
 
-    Returns a dict: samples, feasible (QP feasible), mismatches (QP feasible but no region, or a region
-    but QP infeasible), max_error (max |z - z_online| where both exist), max_relative_error (the same
+    Returns a dict: samples, feasible (QP feasible), mismatches (QP feasible but no region or, with
+    ``feasible_set``, outside the partition's Theta_f; a region or inside Theta_f but QP infeasible),
+    max_error (max |z - z_online| where both exist), max_relative_error (the same
     divided by max(1, |z_online|), for problems whose z runs to 1e4 and more), worst_theta.
     """
     problem = partition.problem
@@ -34,7 +35,8 @@ def sample_partition(partition, samples, seed=0):
         z, status = solve_qp(problem, theta)
         i = partition.locate(theta)
         feasible += status == "optimal"
-        if (status == "optimal") != (i is not None):
+        inside = partition.in_feasible_set(theta) if feasible_set else i is not None
+        if not (status == "optimal") == (i is not None) == inside:
             mismatches += 1
             worst = theta if worst is None else worst
             continue

@@ -42,10 +42,11 @@ class LPCounter:
     @functools.cached_property
     def _solver(self):
         """The HiGHS instance, made at the first LP it solves (most small mpQPs need none, and making
-        one costs about as much as enumerating a few regions)."""
+        one costs about as much as enumerating a few regions). Without presolve, which on these LPs of
+        tens of rows costs more than it saves (pop_mpqp1_097: 0.86 -> 0.55 s in 1,147 runs)."""
         solver = _quiet_highs()
         for option, value in (("output_flag", False), ("primal_feasibility_tolerance", tol.LP),
-                              ("dual_feasibility_tolerance", tol.LP)):
+                              ("dual_feasibility_tolerance", tol.LP), ("presolve", "off")):
             solver.setOptionValue(option, value)
         return solver
 
