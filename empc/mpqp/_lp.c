@@ -24,6 +24,8 @@
 #define LP_DEPENDENT 3
 #define LP_ABOVE 4
 
+#define LP_STACK 4096            /* doubles of an LP's work on the stack: (n + 2) m, so m <= 409 at n = 8 */
+
 static double dot(int n, const double *a, const double *b)
 {
     double s = 0.0;
@@ -77,13 +79,17 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
     int W[MAX_N], k = 0, status = LP_ITERATIONS;
     double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], qc[MAX_N], z[MAX_N];
     if (n > MAX_N) return LP_ITERATIONS;
-    double *slack = malloc((2 + (size_t)n) * (size_t)m * sizeof(double));
-    unsigned char *working = calloc((size_t)m, 1);
+    /* small LPs (the minimal forms', ~10^6 per enumeration) on the stack, larger ones on the heap */
+    double small[LP_STACK];
+    unsigned char small_working[LP_STACK / 4];
+    const int heap = (2 + (size_t)n) * (size_t)m > LP_STACK || (size_t)m > sizeof small_working;
+    double *slack = heap ? malloc((2 + (size_t)n) * (size_t)m * sizeof(double)) : small;
+    unsigned char *working = heap ? malloc((size_t)m) : small_working;
     if (slack == NULL || working == NULL) {
-        free(slack);
-        free(working);
+        if (heap) free(slack), free(working);
         return LP_ITERATIONS;
     }
+    memset(working, 0, (size_t)m);
     double *ad = slack + m, *At = ad + m;                /* A by columns, for times */
     for (int i = 0; i < m; i++) {
         const double *a = A + (size_t)i * n;
@@ -166,8 +172,7 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
             break;
         }
     }
-    free(slack);
-    free(working);
+    if (heap) free(slack), free(working);
     return status;
 }
 
