@@ -284,3 +284,18 @@ def test_close_pairs_match_a_kd_tree():
         G = np.vstack([G, near / np.linalg.norm(near, axis=1)[:, None]])
         expected = set(map(tuple, cKDTree(G).query_pairs(1e-9, p=np.inf, output_type="ndarray").tolist()))
         assert set(map(tuple, _close_pairs(G, 1e-9).tolist())) == expected
+
+
+def test_highs_model_is_not_the_callers_array():
+    """HiGHS keeps its model between LPs on the same constraint matrix (only costs and bounds change);
+    a caller that overwrites its array in place (the kernel's region buffers, reused for every region)
+    and asks again must get the new LP solved, not the old one."""
+    rng = np.random.default_rng(4)
+    lp = LPCounter()
+    A, b, c = rng.standard_normal((12, 3)), rng.uniform(0.5, 1.0, 12), rng.standard_normal(3)
+    lp.solve(c, A, b, exact=True)
+    A[:] = rng.standard_normal((12, 3))
+    x = lp.solve(c, A, b, exact=True)
+    reference = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * 3, method="highs")
+    assert reference.status == 0 and np.max(A @ x - b) <= 1e-9
+    assert c @ x == pytest.approx(reference.fun, abs=1e-9)

@@ -141,7 +141,7 @@ class LPCounter:
             matrix.index_ = np.tile(np.arange(n, dtype=np.int32), m)
             matrix.value_ = A.ravel()
             solver.passModel(lp)
-            self._matrix = A
+            self._matrix = A.copy()            # not the caller's array, which it may overwrite
         solver.run()
         if solver.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
