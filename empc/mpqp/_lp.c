@@ -70,15 +70,18 @@ static int append(int n, int k, const double *a, double *Q, double *R)
     return 1;
 }
 
-/* max c'x s.t. A x <= b (A m x n, row-major), starting from x feasible. On return x is the last point,
- * y (m) the multipliers of the working set (0 elsewhere) when optimal; the LP stops early (LP_ABOVE)
- * once c'x > above, since c'x only grows. The slacks b - A x are kept up to date step by step. */
-int lp_max(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
-           int max_iterations, double above)
+/* max c'x s.t. A x <= b (A m x n, row-major), starting from x feasible with the working set W (*size rows
+ * of A tight at x; none from an interior point). On return x is the last point, W and *size its working
+ * set, y (m) the multipliers of the working set (0 elsewhere) when optimal; the LP stops early
+ * (LP_ABOVE) once c'x > above, since c'x only grows. The slacks b - A x are kept up to date step by
+ * step. */
+static int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
+                   int max_iterations, double above, int *W, int *size)
 {
-    int W[MAX_N], k = 0, status = LP_ITERATIONS;
+    int k = 0, status = LP_ITERATIONS;
     double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], qc[MAX_N], z[MAX_N];
-    if (n > MAX_N) return LP_ITERATIONS;
+    if (n > MAX_N || *size > n) return LP_ITERATIONS;
+    if (dot(n, c, x) > above) return LP_ABOVE;
     /* small LPs (the minimal forms', ~10^6 per enumeration) on the stack, larger ones on the heap */
     double small[LP_STACK];
     unsigned char small_working[LP_STACK / 4];
@@ -96,6 +99,9 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
         for (int l = 0; l < n; l++) At[(size_t)l * m + i] = a[l];
         slack[i] = b[i] - dot(n, a, x);
     }
+    for (; k < *size; k++)                  /* the working set given (a row dependent on those before: not) */
+        if (!append(n, k, A + (size_t)W[k] * n, Q, R)) break;
+    for (int j = 0; j < k; j++) working[W[j]] = 1;
     double cnorm = 0.0;
     for (int l = 0; l < n; l++) cnorm += c[l] * c[l];
     cnorm = sqrt(cnorm);
@@ -172,8 +178,17 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
             break;
         }
     }
+    *size = k;
     if (heap) free(slack), free(working);
     return status;
+}
+
+/* max c'x s.t. A x <= b from the feasible x (see simplex), from an empty working set. */
+int lp_max(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
+           int max_iterations, double above)
+{
+    int W[MAX_N], k = 0;
+    return simplex(m, n, A, b, c, x, y, max_iterations, above, W, &k);
 }
 
 /* A Farkas certificate from LP multipliers y >= 0 on the rows A x <= b (count rows of n): with S the
@@ -236,16 +251,77 @@ static int first_alone(int m, const double *slack, const double *rate, const dou
     return hit >= 0 && second - first > 1e-9 * (1.0 + fabs(first)) ? hit : -1;
 }
 
+/* The vertices minimal_rows' LPs end at, to start later LPs from: a vertex of the known facets and the
+ * box (pool rows of n), with its working set as row ids (j >= 0 a row of G, -1 - l the box's row l). */
+#define POOL 8
+
+typedef struct {
+    int count, next, n;
+    double x[POOL * MAX_N];
+    int ids[POOL][MAX_N];
+    int valid[POOL];
+} Vertices;
+
+/* Keeps the LP's end x with its working set W (positions of the LP's rows, at[] their ids), when it is a
+ * vertex (n rows) on rows of the set only (row i, relaxed, is not). */
+static void vertex_keep(Vertices *V, const double *x, const int *W, int k, const int *at, int i)
+{
+    if (k != V->n) return;
+    for (int j = 0; j < k; j++)
+        if (at[W[j]] == i) return;
+    int v = V->next;
+    V->next = (v + 1) % POOL;
+    V->count += V->count < POOL;
+    memcpy(V->x + (size_t)v * V->n, x, (size_t)V->n * sizeof(double));
+    for (int j = 0; j < k; j++) V->ids[v][j] = at[W[j]];
+    V->valid[v] = 1;
+}
+
+/* Drops the vertices a new facet G_j x <= g_j cuts off. */
+static void vertex_cut(Vertices *V, const double *Gj, double gj, double feasibility)
+{
+    for (int v = 0; v < V->count; v++)
+        if (V->valid[v] && dot(V->n, Gj, V->x + (size_t)v * V->n) > gj + feasibility) V->valid[v] = 0;
+}
+
+/* The kept vertex of largest c'x within bound (c'x <= bound holds the relaxed row) whose working set
+ * is among the LP's rows (pos: a G row's position in the LP or -1, pos[m + l] the box row l's): copies
+ * it to x and its working set's positions to W; returns n, or 0 (none: x and W untouched). */
+static int vertex_start(const Vertices *V, int m, const double *c, double bound, const int *pos, double *x, int *W)
+{
+    int best = -1, n = V->n;
+    double top = -INFINITY;
+    for (int v = 0; v < V->count; v++) {
+        if (!V->valid[v]) continue;
+        double value = dot(n, c, V->x + (size_t)v * n);
+        int usable = value <= bound && value > top;
+        for (int j = 0; j < n && usable; j++) {
+            int id = V->ids[v][j];
+            usable = pos[id >= 0 ? id : m - 1 - id] >= 0;
+        }
+        if (usable) best = v, top = value;
+    }
+    if (best < 0) return 0;
+    memcpy(x, V->x + (size_t)best * n, (size_t)n * sizeof(double));
+    for (int j = 0; j < n; j++) {
+        int id = V->ids[best][j];
+        W[j] = pos[id >= 0 ? id : m - 1 - id];
+    }
+    return n;
+}
+
 /* The LP loop of empc.mpqp.polytope.minimal_form over rows[start:], in turn, after Clarkson (1994): a
- * row the box implies is switched off (bound infinite); otherwise max G_i x, from the interior point
- * center, over the facets known so far (rows kept and not in rows[start:], and those found since) and,
- * with in_box (the set lies in [-1, 1]^n), the box, with row i relaxed to g_i + 1; over all rows
- * instead when that is no smaller or unbounded. A point beyond g_i + redundancy feasible for all rows
- * proves a facet (the LP stops there); if it violates other rows, the first row the ray from the centre
- * towards it meets alone is a facet: added, and the LP solved again. The optimum's multipliers, a Farkas
- * certificate on rows of the set (row i taking no part), proving G_i x <= g_i + redundancy prove row i
- * redundant. Returns the position of the first row none of this decides (the caller decides it and
- * continues after it), or n_rows; lps counts the LPs solved. */
+ * row the box implies is switched off (bound infinite); otherwise max G_i x over the facets known so
+ * far (rows kept and not in rows[start:], and those found since) and, with in_box (the set lies in
+ * [-1, 1]^n), the box, with row i relaxed to g_i + 1, from the vertex of an earlier LP of largest G_i x
+ * that is still one (no facet found since cuts it off; a redundant row's LP ends below g_i + 1) or from
+ * the interior point center; over all rows instead, from the centre, when that is no smaller or
+ * unbounded. A point beyond g_i + redundancy feasible for all rows proves a facet (the LP stops there);
+ * if it violates other rows, the first row the ray from the centre towards it meets alone is a facet:
+ * added, and the LP solved again. The optimum's multipliers, a Farkas certificate on rows of the set
+ * (row i taking no part), proving G_i x <= g_i + redundancy prove row i redundant. Returns the
+ * position of the first row none of this decides (the caller decides it and continues after it), or
+ * n_rows; lps counts the LPs solved. */
 int minimal_rows(int m, int n, const double *G, const double *g, const double *center, const int *rows,
                  const unsigned char *implied, int n_rows, int start, double *bound, unsigned char *keep,
                  int in_box, double redundancy, double feasibility, int *lps)
@@ -253,14 +329,19 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
     const int size = m + 2 * n;
     double *A = malloc(((size_t)size * n + 3 * (size_t)size + 2 * (size_t)m + 2 * (size_t)n) * sizeof(double));
     unsigned char *facet = malloc((size_t)m);
-    int *at = malloc((size_t)size * sizeof(int));
-    if (A == NULL || facet == NULL || at == NULL) {
+    int *at = malloc(2 * (size_t)size * sizeof(int));
+    Vertices *V = malloc(sizeof(Vertices));
+    if (A == NULL || facet == NULL || at == NULL || V == NULL || n > MAX_N) {
         free(A);
         free(facet);
         free(at);
+        free(V);
         return start;
     }
     double *b = A + (size_t)size * n, *y = b + size, *slack = y + size, *x = slack + m, *d = x + n, *rate = d + n;
+    int *pos = at + size, W[MAX_N];
+    V->count = V->next = 0;
+    V->n = n;
     for (int j = 0; j < m; j++) {
         facet[j] = keep[j];
         slack[j] = g[j] - dot(n, G + (size_t)j * n, center);
@@ -280,23 +361,29 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
         result = r;                                   /* unless decided below */
         for (int attempt = 0; attempt <= m; attempt++) {
             int k = 0, all = 0;
-            for (int j = 0; j < m; j++)             /* the LP's rows: known facets, row i relaxed, box */
-                if (facet[j] || j == i) {
-                    memcpy(A + (size_t)k * n, G + (size_t)j * n, (size_t)n * sizeof(double));
-                    b[k] = bound[j];
-                    at[k++] = j;
-                }
-            for (int l = 0; l < 2 * n && in_box; l++) {
-                if (Gi[l % n] * (l < n ? 1.0 : -1.0) > 1.0 - 1e-12) continue;    /* row i itself */
+            for (int j = 0; j < m; j++) {           /* the LP's rows: known facets, row i relaxed, box */
+                pos[j] = -1;
+                if (!facet[j] && j != i) continue;
+                memcpy(A + (size_t)k * n, G + (size_t)j * n, (size_t)n * sizeof(double));
+                b[k] = bound[j];
+                pos[j] = k;
+                at[k++] = j;
+            }
+            for (int l = 0; l < 2 * n; l++) {
+                pos[m + l] = -1;
+                if (!in_box || Gi[l % n] * (l < n ? 1.0 : -1.0) > 1.0 - 1e-12) continue;    /* row i itself */
                 double *Ak = A + (size_t)k * n;
                 memset(Ak, 0, (size_t)n * sizeof(double));
                 Ak[l % n] = l < n ? 1.0 : -1.0;
                 b[k] = 1.0;
-                at[k++] = -1;
+                pos[m + l] = k;
+                at[k++] = -1 - l;
             }
-            memcpy(x, center, (size_t)n * sizeof(double));
+            int w = k < m ? vertex_start(V, m, Gi, bound[i], pos, x, W) : 0;
+            if (w == 0) memcpy(x, center, (size_t)n * sizeof(double));
             (*lps)++;
-            int status = k < m ? lp_max(k, n, A, b, Gi, x, y, 50 * (k + n), g[i] + redundancy) : LP_UNBOUNDED;
+            int status = k < m ? simplex(k, n, A, b, Gi, x, y, 50 * (k + n), g[i] + redundancy, W, &w)
+                               : LP_UNBOUNDED;
             if (status == LP_UNBOUNDED) {             /* on all rows */
                 all = 1;
                 memcpy(x, center, (size_t)n * sizeof(double));
@@ -304,6 +391,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                 status = lp_max(m, n, G, bound, Gi, x, y, 50 * (m + n), g[i] + redundancy);
             }
             if (status != LP_OPTIMAL && status != LP_ABOVE) break;
+            if (status == LP_OPTIMAL && !all) vertex_keep(V, x, W, w, at, i);
             double value = dot(n, Gi, x);
             if (value > g[i] + redundancy) {
                 int feasible = 1;
@@ -312,6 +400,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                 if (feasible) {
                     keep[i] = facet[i] = 1;
                     bound[i] = g[i];
+                    vertex_cut(V, Gi, g[i], feasibility);
                     result = n_rows;
                     break;
                 }
@@ -322,9 +411,11 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                 if (hit == i) {
                     keep[i] = facet[i] = 1;
                     bound[i] = g[i];
+                    vertex_cut(V, Gi, g[i], feasibility);
                     result = n_rows;
                 } else if (hit >= 0 && !facet[hit]) {
                     facet[hit] = 1;                   /* a facet: the LP again, with it */
+                    vertex_cut(V, G + (size_t)hit * n, bound[hit], feasibility);
                     continue;
                 }
                 break;
@@ -343,6 +434,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
     free(A);
     free(facet);
     free(at);
+    free(V);
     return result;
 }
 
@@ -575,6 +667,18 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         rows[undecided++] = i;
     }
     for (int r = 0; r < reps; r++) out->keep[r] = 1;
+    /* the LPs in turn, each row the one most aligned with the last (greedily): each LP starts from a
+     * vertex near where the last ended (minimal_rows' warm start) */
+    for (int u = 1; u < undecided; u++) {
+        const double *last = gram + (size_t)rows[u - 1] * reps;
+        int best = u;
+        for (int v = u + 1; v < undecided; v++)
+            if (last[rows[v]] > last[rows[best]]) best = v;
+        int row = rows[u];
+        unsigned char imp = implied[u];
+        rows[u] = rows[best], implied[u] = implied[best];
+        rows[best] = row, implied[best] = imp;
+    }
     int lps = 0;
     int stop = minimal_rows(reps, n, G, g, out->center, rows, implied, undecided, 0, out->bound, out->keep, 1,
                             pb->redundancy, pb->feasibility, &lps);
