@@ -23,8 +23,8 @@ def sample_partition(partition, samples, seed=0, feasible_set=True):
 
     Returns a dict: samples, feasible (QP feasible), mismatches (QP feasible but no region or, with
     ``feasible_set``, outside the partition's Theta_f; a region or inside Theta_f but QP infeasible),
-    max_error (max |z - z_online| where both exist), max_relative_error (the same
-    divided by max(1, |z_online|), for problems whose z runs to 1e4 and more), worst_theta.
+    max_error (max |z - z_online| where both exist), max_relative_error (the same divided by
+    max(1, |z_online|), for problems whose z runs to 1e4 and more), worst_theta.
     """
     problem = partition.problem
     rng = np.random.default_rng(seed)

@@ -629,7 +629,6 @@ class _Enumerator:
                  "rejected_active_sets": self.rejected_count(), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
 
-
     def _bounds_theta_f(self, row):
         """Whether G t <= g (row [G, g]) holds on all of Theta_f, to DEPTH: max G t over the QP's
         feasible (z, t) in the box, one exact LP."""
