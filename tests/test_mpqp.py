@@ -312,14 +312,26 @@ def test_feasible_set_holds_every_region_and_feasible_theta():
     assert feasible.any() and np.array_equal(feasible[clear], margin[clear] < 0)
 
 
+def chebyshev_radius(G, g):
+    """HiGHS's Chebyshev radius of {G x <= g} (unit-norm rows), capped at 1 as the enumerator's."""
+    n = G.shape[1]
+    res = linprog(-np.eye(1, n + 1, n)[0], A_ub=np.column_stack([G, np.ones(len(g))]), b_ub=g,
+                  bounds=[(None, None)] * n + [(None, 1.0)], method="highs")
+    assert res.status == 0
+    return -res.fun
+
+
 @pytest.mark.parametrize("case", sorted(REGION_CASES))
 def test_compiled_region_is_the_python_region(case):
     """critical_region in C against the enumerator's Python for the same active sets: every region of
     the partition, and random sets of up to n_z constraints (mostly dependent, empty or
     lower-dimensional; with z1 - z2 <= theta1 - theta2, through the unconstrained optimum, a multiplier
     identically 0: "zero multiplier"). The same outcome each time, and for a region the
-    same facets with the same tags, multipliers, law and Chebyshev radius; the C leaves some balls
-    and rows to the Python (pop_mpqp1_021: 8 and 1 of 679 regions), which is exercised here too."""
+    same facets with the same tags, multipliers, law and Chebyshev radius, a ball inside the region and
+    not smaller than HiGHS's (to 1e-9; HiGHS's own optimum falls short by up to 4e-8 here, within its
+    tolerances; the kernel LP's fell short by 2e-8, its point drifting off its working rows where c
+    nearly lies in their span, before the step direction was projected twice there); the C leaves some
+    balls and rows to the Python (pop_mpqp1_021: 8 and 1 of 679 regions), exercised here too."""
     enumerator = solver._Enumerator(REGION_CASES[case], 100_000, None)
     assert enumerator.kernel is not None
     enumerator.run()
@@ -345,8 +357,9 @@ def test_compiled_region_is_the_python_region(case):
             np.testing.assert_allclose(Qt @ Qt.T, np.eye(len(key)), atol=1e-12, err_msg=basis)
             np.testing.assert_allclose(Qt.T @ (Qt @ M_key.T), M_key.T, atol=1e-12, err_msg=basis)
             np.testing.assert_allclose(W @ M_key.T, np.eye(len(key)), atol=1e-9, err_msg=basis)
-        assert compiled.radius == pytest.approx(python.radius, abs=1e-7)
-        assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-8
+        assert compiled.radius == pytest.approx(python.radius, abs=1e-9)
+        assert compiled.radius >= chebyshev_radius(compiled.G, compiled.g) - 1e-9     # not short of HiGHS's
+        assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-12
     assert outcomes["_Candidate"] > len(enumerator.regions) and outcomes["NoneType"] > 0
     assert (outcomes["int"] > 0) == (case == "zero multiplier")
 

@@ -119,6 +119,15 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
         for (int l = 0; l < n; l++) dnorm += d[l] * d[l];
         dnorm = sqrt(dnorm);
         if (k < n && dnorm > 1e-10 * cnorm) {
+            /* once more where c nearly lies in the span: d keeps rounding of c's size along the working
+             * rows, which a long step (|d| small, the step large) turns into a drift off them (1e-8 on
+             * a Chebyshev ball of pop_mpqp1_021, its radius 5e-4 short) */
+            for (int j = 0; j < k && dnorm < 0.5 * cnorm; j++) {
+                const double *q = Q + (size_t)j * n;
+                double dot = 0.0;
+                for (int l = 0; l < n; l++) dot += q[l] * d[l];
+                for (int l = 0; l < n; l++) d[l] -= dot * q[l];
+            }
             /* ratio test along d; rows almost parallel to d do not block */
             int block = -1;
             double step = INFINITY;
