@@ -44,6 +44,19 @@ static void times(int m, int n, const double *At, const double *v, double *Av)
     }
 }
 
+/* v minus its projection on the orthonormal columns of Q (n x k), one column after another (modified
+ * Gram-Schmidt); the coefficients are added to r[0], r[stride], ... when r is given. */
+static void project_off(int n, int k, const double *Q, double *v, double *r, int stride)
+{
+    for (int i = 0; i < k; i++) {
+        const double *p = Q + (size_t)i * n;
+        double dot = 0.0;
+        for (int l = 0; l < n; l++) dot += p[l] * v[l];
+        for (int l = 0; l < n; l++) v[l] -= dot * p[l];
+        if (r != NULL) r[i * stride] += dot;
+    }
+}
+
 /* Appends row a to the orthonormal basis Q (n x k, column j at Q + j n) of the working set, with
  * column k of R (stride MAX_N, A_W' = Q R): Gram-Schmidt, twice. Returns 0 if a is (numerically)
  * dependent on the columns of Q. */
@@ -52,15 +65,7 @@ static int append(int n, int k, const double *a, double *Q, double *R)
     double *q = Q + (size_t)k * n;
     memcpy(q, a, (size_t)n * sizeof(double));
     for (int i = 0; i < k; i++) R[i * MAX_N + k] = 0.0;
-    for (int pass = 0; pass < 2; pass++) {
-        for (int i = 0; i < k; i++) {
-            const double *p = Q + (size_t)i * n;
-            double dot = 0.0;
-            for (int l = 0; l < n; l++) dot += p[l] * q[l];
-            for (int l = 0; l < n; l++) q[l] -= dot * p[l];
-            R[i * MAX_N + k] += dot;
-        }
-    }
+    for (int pass = 0; pass < 2; pass++) project_off(n, k, Q, q, R + k, MAX_N);
     double norm = 0.0;
     for (int l = 0; l < n; l++) norm += q[l] * q[l];
     norm = sqrt(norm);
@@ -122,12 +127,7 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
             /* once more where c nearly lies in the span: d keeps rounding of c's size along the working
              * rows, which a long step (|d| small, the step large) turns into a drift off them (1e-8 on
              * a Chebyshev ball of pop_mpqp1_021, its radius 5e-4 short) */
-            for (int j = 0; j < k && dnorm < 0.5 * cnorm; j++) {
-                const double *q = Q + (size_t)j * n;
-                double dot = 0.0;
-                for (int l = 0; l < n; l++) dot += q[l] * d[l];
-                for (int l = 0; l < n; l++) d[l] -= dot * q[l];
-            }
+            if (dnorm < 0.5 * cnorm) project_off(n, k, Q, d, NULL, 0);
             /* ratio test along d; rows almost parallel to d do not block */
             int block = -1;
             double step = INFINITY;

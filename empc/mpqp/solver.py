@@ -323,13 +323,11 @@ class _Enumerator:
 
     def first_region(self):
         """A region around a point deep inside Theta_f (LP on the lifted feasible set)."""
-        m, n, nz = self.m, self.n, self.M.shape[1]
+        n, nz = self.n, self.M.shape[1]
         # max s  s.t.  M v - D t + s <= d,  t + s <= 1,  -t + s <= 1,  s <= 1
-        A_ub = np.vstack([np.hstack([self.M, -self.D, np.ones((m, 1))]),
-                          np.hstack([np.zeros((n, nz)), np.eye(n), np.ones((n, 1))]),
-                          np.hstack([np.zeros((n, nz)), -np.eye(n), np.ones((n, 1))]),
-                          np.eye(1, nz + n + 1, nz + n)])
-        b_ub = np.concatenate([self.d, np.ones(2 * n + 1)])
+        lifted, offsets = self._lifted
+        A_ub = np.vstack([np.hstack([lifted, np.ones((len(offsets), 1))]), np.eye(1, nz + n + 1, nz + n)])
+        b_ub = np.concatenate([offsets, [1.0]])
         c = np.zeros(nz + n + 1)
         c[-1] = -1.0
         start = np.zeros(nz + n + 1)        # feasible: v = 0, t = 0 and s the least of d and 1
@@ -604,7 +602,7 @@ class _Enumerator:
         regions = [Region(E=E[a:b], e=e[a:b], K=K[r], k=k[r], active=actives[r], neighbours=neighbours[r],
                           center=centers[r], radius=radii[r])
                    for r, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist()))]
-        box = np.hstack([np.vstack([np.eye(self.n), -np.eye(self.n)]), np.ones((2 * self.n, 1))])
+        box = np.hstack([self.box[0], np.ones((2 * self.n, 1))])
         at_points = np.unique(np.reshape(self.boundary_at_points, (-1, self.n + 1)), axis=0)
         at_points = at_points[[self._bounds_theta_f(row) for row in at_points]]
         # [G | g | 0] for the certified facets, [G | g | 1] for the rest; unique (facets are found once
@@ -629,14 +627,19 @@ class _Enumerator:
                  "rejected_active_sets": self.rejected_count(), "time": elapsed}
         return Partition(problem=p, regions=regions, feasible_set=feasible, stats=stats)
 
+    @functools.cached_property
+    def _lifted(self):
+        """The QP's feasible (v, t) in the box, M v - D t <= d and |t| <= 1: (rows, offsets); Theta_f
+        is its projection on t."""
+        n, nz = self.n, self.M.shape[1]
+        return (np.vstack([np.hstack([self.M, -self.D]), np.hstack([np.zeros((2 * n, nz)), self.box[0]])]),
+                np.concatenate([self.d, np.ones(2 * n)]))
+
     def _bounds_theta_f(self, row):
         """Whether G t <= g (row [G, g]) holds on all of Theta_f, to DEPTH: max G t over the QP's
-        feasible (z, t) in the box, one exact LP."""
+        feasible (v, t) in the box, one exact LP."""
         n, nz = self.n, self.M.shape[1]
-        A_ub = np.vstack([np.hstack([self.M, -self.D]),
-                          np.hstack([np.zeros((2 * n, nz)), np.vstack([np.eye(n), -np.eye(n)])])])
-        b_ub = np.concatenate([self.d, np.ones(2 * n)])
-        x = self.lp.solve(np.concatenate([np.zeros(nz), -row[:n]]), A_ub, b_ub, exact=True)
+        x = self.lp.solve(np.concatenate([np.zeros(nz), -row[:n]]), *self._lifted, exact=True)
         return x is not None and row[:n] @ x[nz:] <= row[n] + tol.DEPTH
 
 
