@@ -72,7 +72,9 @@ regions, depth 62 / 100 / 401 -> 14 / 17 / 22, built in about half the time, the
 tests at 523 regions; cart-pole Nu = 7, depth 68 -> 41, but the mean C evaluation 44 -> 91 ns.
 Smaller partitions (the shipped controllers) are built exactly throughout, with the weights, where that
 gives the smallest depth in seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals (a
-deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries. LPs are
+deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries, and those
+without sample points (all of a large partition's) run in C where built (``_tree.c``: the same splits
+bitwise, 1.1-2x faster builds on partitions of 331-1047 regions). LPs are
 solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The table-size
 budget is checked before building (against the smallest tree possible: n_laws - 1 nodes, or
 n_laws / lattice_laws - 1 with lattice leaves) and at every node.
@@ -80,6 +82,8 @@ n_laws / lattice_laws - 1 with lattice leaves) and at every node.
 
 from __future__ import annotations
 
+import ctypes
+import importlib.util
 import sys
 import time
 from dataclasses import dataclass, fields
@@ -143,6 +147,36 @@ _TIGHT = 1e-7
 
 #: Bytes of one child index in the C tables (int32).
 _INDEX_BYTES = 4
+
+
+class _Kernel:
+    """The compiled split sweep (``_tree.c``, loaded with ctypes)."""
+
+    def __init__(self, path):
+        lib = ctypes.CDLL(path)
+        pointer, integer, real = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        self._sweep = lib.sweep
+        self._sweep.restype = integer
+        self._sweep.argtypes = [integer] * 3 + [pointer] * 3 + [real] + [pointer] * 3
+
+    def sweep(self, lo, hi, law, n_laws):
+        """_sweep without sample points: the same (key, row, b), or None."""
+        m, k = lo.shape
+        lo, hi = np.ascontiguousarray(lo, float), np.ascontiguousarray(hi, float)
+        law = np.ascontiguousarray(law, np.intc)
+        work, key, b = np.empty(2 * (k + n_laws)), np.empty(5), ctypes.c_double()
+        row = self._sweep(m, k, n_laws, lo.ctypes.data, hi.ctypes.data, law.ctypes.data, tol.REDUNDANCY,
+                          work.ctypes.data, key.ctypes.data, ctypes.addressof(b))
+        return None if row < 0 else ((0.0, *key.tolist()), row, b.value)
+
+
+def _load_kernel():
+    spec = importlib.util.find_spec(f"{__package__}._tree")
+    return None if spec is None or spec.origin is None else _Kernel(spec.origin)
+
+
+#: The compiled split sweep, None where empc was installed without a C compiler.
+KERNEL = _load_kernel()
 
 _FLOAT_FIELDS = ("node_a", "node_b", "law_F", "law_g", "feasible_E", "feasible_e", "u_min", "u_max")
 
@@ -861,9 +895,12 @@ def _sweep(lo, hi, law, n_laws, x, x_law):
     Key: the cost sum over sides of N H + _LAW_WEIGHT L log2 L, N H the points' law entropy times
     their number and L the side's number of laws (the expected depth of the subtrees, for points
     drawn uniformly and for laws without points); then the larger and the summed number of laws, the
-    larger and the summed number of regions and the widest gap."""
+    larger and the summed number of regions and the widest gap. Without points the compiled
+    :data:`KERNEL` does it where built (the same result, 5-10x faster on large partitions)."""
     m, k = lo.shape
     p = x.shape[1]
+    if p == 0 and KERNEL is not None:
+        return KERNEL.sweep(lo, hi, law, n_laws)
     enter, leave = lo + tol.REDUNDANCY, hi - tol.REDUNDANCY
     by_law = np.argsort(law, kind="stable")
     starts = np.flatnonzero(np.diff(law[by_law], prepend=-1))

@@ -2,6 +2,9 @@
 
 import dataclasses
 import math
+import shutil
+import subprocess
+import sysconfig
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -611,3 +614,52 @@ def test_progress_is_reported(random_case, monkeypatch):
                       random_case.u_max, progress=calls.append)
     assert calls and all(set(c) == {"nodes", "elapsed"} for c in calls)
     assert calls[-1]["nodes"] <= tree.n_nodes and calls[-1]["elapsed"] > 0
+
+
+# -- the compiled sweep -----------------------------------------------------------------------------
+
+def test_the_tree_kernel_is_built():
+    """This install compiled the tree's sweep (optional, like the enumerator's kernel; not missing
+    silently here)."""
+    assert empc.tree.KERNEL is not None
+
+
+def test_the_tree_kernel_compiles_warning_free(tmp_path):
+    source = Path(empc.tree.__file__).with_name("_tree.c")
+    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC", "-shared"]
+    subprocess.run([shutil.which("gcc") or "cc", *flags, f"-I{sysconfig.get_paths()['include']}", str(source),
+                    "-o", str(tmp_path / "tree.so")], check=True)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_compiled_sweep_is_the_python_sweep(seed, monkeypatch):
+    # extents on a coarse grid (ties between regions' and laws' thresholds, empty gaps) and in general
+    # position; one region (nothing admissible) up to 40; the same key, normal and offset, or None
+    rng = np.random.default_rng(seed)
+    m, k = int(rng.integers(1, 12)), int(rng.integers(1, 41))
+    n_laws = int(rng.integers(1, k + 1))
+    law = np.concatenate([np.arange(n_laws), rng.integers(0, n_laws, k - n_laws)])
+    rng.shuffle(law)
+    lo = rng.uniform(-1, 1, (m, k))
+    hi = lo + rng.uniform(0, 1, (m, k))
+    if seed % 2:
+        lo, hi = np.round(lo * 4) / 4, np.round(hi * 4) / 4
+    none = np.zeros((m, 0))
+    compiled = empc.tree._sweep(lo, hi, law, n_laws, none, np.zeros(0, np.int64))
+    monkeypatch.setattr(empc.tree, "KERNEL", None)
+    python = empc.tree._sweep(lo, hi, law, n_laws, none, np.zeros(0, np.int64))
+    assert (compiled is None) == (python is None)
+    if k == 1:
+        assert python is None
+    if python is not None:
+        assert compiled[0] == python[0] and compiled[1] == python[1] and compiled[2] == python[2]
+
+
+def test_compiled_sweep_builds_the_same_tree(coarse_case, monkeypatch):
+    # the large-partition build (no sample points: every sweep compiled) gives the Python's tree bitwise
+    case = coarse_case[0]
+    monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)
+    monkeypatch.setattr(empc.tree, "KERNEL", None)
+    python = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, lattice_laws=1)
+    for name in ("node_a", "node_b", "node_left", "node_right"):
+        assert getattr(case.tree, name).tobytes() == getattr(python, name).tobytes()
