@@ -55,19 +55,13 @@ int sweep(int m, int k, int L, const double *lo, const double *hi, const int *la
         }
         for (q = 0; q < 4; ++q) qsort(list[q], (size_t)size[q], sizeof(double), ascending);
         for (t = 0; t < total - 1; ++t) {
-            double v = INFINITY, w = INFINITY, gap;
-            int low = 0, nL, nR, lawsL, lawsR;
-            for (q = 0; q < 4; ++q)
-                if (at[q] < size[q] && list[q][at[q]] < v) {
+            double v = 0.0, w = INFINITY, gap;
+            int low = -1, nL, nR, lawsL, lawsR;
+            for (q = 0; q < 4; ++q)            /* the smallest head of the four lists */
+                if (at[q] < size[q] && (low < 0 || list[q][at[q]] < v)) {
                     v = list[q][at[q]];
                     low = q;
                 }
-            if (v == INFINITY)      /* only ties at +inf are left (none with finite extents) */
-                for (q = 0; q < 4; ++q)
-                    if (at[q] < size[q]) {
-                        low = q;
-                        break;
-                    }
             at[low]++;
             for (q = 0; q < 4; ++q)
                 if (at[q] < size[q] && list[q][at[q]] < w) w = list[q][at[q]];

@@ -83,7 +83,6 @@ n_laws / lattice_laws - 1 with lattice leaves) and at every node.
 from __future__ import annotations
 
 import ctypes
-import importlib.util
 import sys
 import time
 from dataclasses import dataclass, fields
@@ -96,6 +95,7 @@ from scipy.spatial import QhullError, cKDTree
 
 from . import tolerances as tol
 from .errors import BudgetError
+from .mpqp.kernel import load_compiled
 from .mpqp.polytope import LPCounter, to_scaled, vertices
 
 #: At most this many facet normals are swept at one node (a deterministic sample beyond).
@@ -170,13 +170,8 @@ class _Kernel:
         return None if row < 0 else ((0.0, *key.tolist()), row, b.value)
 
 
-def _load_kernel():
-    spec = importlib.util.find_spec(f"{__package__}._tree")
-    return None if spec is None or spec.origin is None else _Kernel(spec.origin)
-
-
 #: The compiled split sweep, None where empc was installed without a C compiler.
-KERNEL = _load_kernel()
+KERNEL = load_compiled(f"{__package__}._tree", _Kernel)
 
 _FLOAT_FIELDS = ("node_a", "node_b", "law_F", "law_g", "feasible_E", "feasible_e", "u_min", "u_max")
 
@@ -896,7 +891,7 @@ def _sweep(lo, hi, law, n_laws, x, x_law):
     their number and L the side's number of laws (the expected depth of the subtrees, for points
     drawn uniformly and for laws without points); then the larger and the summed number of laws, the
     larger and the summed number of regions and the widest gap. Without points the compiled
-    :data:`KERNEL` does it where built (the same result, 5-10x faster on large partitions)."""
+    :data:`KERNEL` does it where built (the same result; about 5x faster on pop_mpqp1_012's sweeps)."""
     m, k = lo.shape
     p = x.shape[1]
     if p == 0 and KERNEL is not None:

@@ -202,8 +202,11 @@ def test_the_kernel_is_built():
     assert KERNEL is not None
 
 
-def test_the_kernel_compiles_warning_free(tmp_path):
-    sources = [str(Path(polytope_module.__file__).with_name(name)) for name in ("_lp.c", "_explore.c")]
+@pytest.mark.parametrize("names", [("mpqp/_lp.c", "mpqp/_explore.c"), ("_tree.c",)])
+def test_the_kernel_compiles_warning_free(tmp_path, names):
+    # the enumerator's kernel and the tree's sweep
+    package = Path(polytope_module.__file__).parent.parent
+    sources = [str(package / name) for name in names]
     flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC", "-shared"]
     subprocess.run([shutil.which("gcc") or "cc", *flags, f"-I{sysconfig.get_paths()['include']}", *sources,
                     "-o", str(tmp_path / "lp.so")], check=True)

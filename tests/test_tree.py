@@ -2,9 +2,6 @@
 
 import dataclasses
 import math
-import shutil
-import subprocess
-import sysconfig
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -622,13 +619,6 @@ def test_the_tree_kernel_is_built():
     """This install compiled the tree's sweep (optional, like the enumerator's kernel; not missing
     silently here)."""
     assert empc.tree.KERNEL is not None
-
-
-def test_the_tree_kernel_compiles_warning_free(tmp_path):
-    source = Path(empc.tree.__file__).with_name("_tree.c")
-    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC", "-shared"]
-    subprocess.run([shutil.which("gcc") or "cc", *flags, f"-I{sysconfig.get_paths()['include']}", str(source),
-                    "-o", str(tmp_path / "tree.so")], check=True)
 
 
 @pytest.mark.parametrize("seed", range(40))

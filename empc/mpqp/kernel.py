@@ -360,9 +360,11 @@ class Explorer:
         return list(np.column_stack([self._pool("G").reshape(-1, self.n)[rows], self._pool("g")[rows]]))
 
 
-def _load():
-    spec = importlib.util.find_spec(f"{__package__}._lp")
-    return None if spec is None or spec.origin is None else Kernel(spec.origin)
+def load_compiled(module, wrapper):
+    """``wrapper(path)`` of the optional compiled extension ``module`` (loaded with ctypes), None where it
+    was not built."""
+    spec = importlib.util.find_spec(module)
+    return None if spec is None or spec.origin is None else wrapper(spec.origin)
 
 
-KERNEL = _load()
+KERNEL = load_compiled(f"{__package__}._lp", Kernel)
