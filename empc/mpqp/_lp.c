@@ -79,9 +79,11 @@ static int append(int n, int k, const double *a, double *Q, double *R)
  * of A tight at x; none from an interior point). On return x is the last point, W and *size its working
  * set, y (m) the multipliers of the working set (0 elsewhere) when optimal; the LP stops early
  * (LP_ABOVE) once c'x > above, since c'x only grows. The slacks b - A x are kept up to date step by
- * step. */
+ * step. QR (2 n n doubles, or NULL) holds the working set's factors Q and R (columns of Q, then the
+ * rows of R, both of stride n): on entry those of the given W, which are not recomputed then (they
+ * are a function of its rows in order: appended one after another, as here), on return the last W's. */
 static int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
-                   int max_iterations, double above, int *W, int *size)
+                   int max_iterations, double above, int *W, int *size, double *QR)
 {
     int k = 0, status = LP_ITERATIONS;
     double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], qc[MAX_N], z[MAX_N];
@@ -103,6 +105,11 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
         const double *a = A + (size_t)i * n;
         for (int l = 0; l < n; l++) At[(size_t)l * m + i] = a[l];
         slack[i] = b[i] - dot(n, a, x);
+    }
+    if (QR != NULL && *size > 0) {
+        k = *size;
+        memcpy(Q, QR, (size_t)k * n * sizeof(double));
+        for (int i = 0; i < k; i++) memcpy(R + i * MAX_N + i, QR + (size_t)n * n + i * n + i, (size_t)(k - i) * sizeof(double));
     }
     for (; k < *size; k++)                  /* the working set given (a row dependent on those before: not) */
         if (!append(n, k, A + (size_t)W[k] * n, Q, R)) break;
@@ -188,6 +195,10 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
         }
     }
     *size = k;
+    if (QR != NULL) {
+        memcpy(QR, Q, (size_t)k * n * sizeof(double));
+        for (int i = 0; i < k; i++) memcpy(QR + (size_t)n * n + i * n + i, R + i * MAX_N + i, (size_t)(k - i) * sizeof(double));
+    }
     if (heap) free(slack), free(working);
     return status;
 }
@@ -197,7 +208,7 @@ int lp_max(int m, int n, const double *A, const double *b, const double *c, doub
            int max_iterations, double above)
 {
     int W[MAX_N], k = 0;
-    return simplex(m, n, A, b, c, x, y, max_iterations, above, W, &k);
+    return simplex(m, n, A, b, c, x, y, max_iterations, above, W, &k, NULL);
 }
 
 /* A Farkas certificate from LP multipliers y >= 0 on the rows A x <= b (count rows of n): with S the
@@ -261,7 +272,8 @@ static int first_alone(int m, const double *slack, const double *rate, const dou
 }
 
 /* The vertices minimal_rows' LPs end at, to start later LPs from: a vertex of the known facets and the
- * box (pool rows of n), with its working set as row ids (j >= 0 a row of G, -1 - l the box's row l). */
+ * box (pool rows of n), with its working set as row ids (j >= 0 a row of G, -1 - l the box's row l) and
+ * its factors (simplex's QR). */
 #define POOL 8
 
 typedef struct {
@@ -269,11 +281,12 @@ typedef struct {
     double x[POOL * MAX_N];
     int ids[POOL][MAX_N];
     int valid[POOL];
+    double *QR;                 /* POOL blocks of 2 n n */
 } Vertices;
 
-/* Keeps the LP's end x with its working set W (positions of the LP's rows, at[] their ids), when it is a
- * vertex (n rows) on rows of the set only (row i, relaxed, is not). */
-static void vertex_keep(Vertices *V, const double *x, const int *W, int k, const int *at, int i)
+/* Keeps the LP's end x with its working set W (positions of the LP's rows, at[] their ids) and factors
+ * QR, when it is a vertex (n rows) on rows of the set only (row i, relaxed, is not). */
+static void vertex_keep(Vertices *V, const double *x, const int *W, int k, const int *at, int i, const double *QR)
 {
     if (k != V->n) return;
     for (int j = 0; j < k; j++)
@@ -282,6 +295,7 @@ static void vertex_keep(Vertices *V, const double *x, const int *W, int k, const
     V->next = (v + 1) % POOL;
     V->count += V->count < POOL;
     memcpy(V->x + (size_t)v * V->n, x, (size_t)V->n * sizeof(double));
+    memcpy(V->QR + 2 * (size_t)v * k * k, QR, 2 * (size_t)k * k * sizeof(double));
     for (int j = 0; j < k; j++) V->ids[v][j] = at[W[j]];
     V->valid[v] = 1;
 }
@@ -295,8 +309,10 @@ static void vertex_cut(Vertices *V, const double *Gj, double gj, double feasibil
 
 /* The kept vertex of largest c'x within bound (c'x <= bound holds the relaxed row) whose working set
  * is among the LP's rows (pos: a G row's position in the LP or -1, pos[m + l] the box row l's): copies
- * it to x and its working set's positions to W; returns n, or 0 (none: x and W untouched). */
-static int vertex_start(const Vertices *V, int m, const double *c, double bound, const int *pos, double *x, int *W)
+ * it to x, its working set's positions to W and its factors to QR; returns n, or 0 (none: x, W and QR
+ * untouched). */
+static int vertex_start(const Vertices *V, int m, const double *c, double bound, const int *pos, double *x, int *W,
+                        double *QR)
 {
     int best = -1, n = V->n;
     double top = -INFINITY;
@@ -312,6 +328,7 @@ static int vertex_start(const Vertices *V, int m, const double *c, double bound,
     }
     if (best < 0) return 0;
     memcpy(x, V->x + (size_t)best * n, (size_t)n * sizeof(double));
+    memcpy(QR, V->QR + 2 * (size_t)best * n * n, 2 * (size_t)n * n * sizeof(double));
     for (int j = 0; j < n; j++) {
         int id = V->ids[best][j];
         W[j] = pos[id >= 0 ? id : m - 1 - id];
@@ -336,7 +353,8 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                  int in_box, double redundancy, double feasibility, int *lps)
 {
     const int size = m + 2 * n;
-    double *A = malloc(((size_t)size * n + 3 * (size_t)size + 2 * (size_t)m + 2 * (size_t)n) * sizeof(double));
+    double *A = malloc(((size_t)size * n + 3 * (size_t)size + 2 * (size_t)m + 2 * (size_t)n +
+                        2 * (POOL + 1) * (size_t)n * n) * sizeof(double));
     unsigned char *facet = malloc((size_t)m);
     int *at = malloc(2 * (size_t)size * sizeof(int));
     Vertices *V = malloc(sizeof(Vertices));
@@ -348,9 +366,11 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
         return start;
     }
     double *b = A + (size_t)size * n, *y = b + size, *slack = y + size, *x = slack + m, *d = x + n, *rate = d + n;
+    double *QR = rate + m;
     int *pos = at + size, W[MAX_N];
     V->count = V->next = 0;
     V->n = n;
+    V->QR = QR + 2 * (size_t)n * n;
     for (int j = 0; j < m; j++) {
         facet[j] = keep[j];
         slack[j] = g[j] - dot(n, G + (size_t)j * n, center);
@@ -388,10 +408,10 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                 pos[m + l] = k;
                 at[k++] = -1 - l;
             }
-            int w = k < m ? vertex_start(V, m, Gi, bound[i], pos, x, W) : 0;
+            int w = k < m ? vertex_start(V, m, Gi, bound[i], pos, x, W, QR) : 0;
             if (w == 0) memcpy(x, center, (size_t)n * sizeof(double));
             (*lps)++;
-            int status = k < m ? simplex(k, n, A, b, Gi, x, y, 50 * (k + n), g[i] + redundancy, W, &w)
+            int status = k < m ? simplex(k, n, A, b, Gi, x, y, 50 * (k + n), g[i] + redundancy, W, &w, QR)
                                : LP_UNBOUNDED;
             if (status == LP_UNBOUNDED) {             /* on all rows */
                 all = 1;
@@ -400,7 +420,7 @@ int minimal_rows(int m, int n, const double *G, const double *g, const double *c
                 status = lp_max(m, n, G, bound, Gi, x, y, 50 * (m + n), g[i] + redundancy);
             }
             if (status != LP_OPTIMAL && status != LP_ABOVE) break;
-            if (status == LP_OPTIMAL && !all) vertex_keep(V, x, W, w, at, i);
+            if (status == LP_OPTIMAL && !all) vertex_keep(V, x, W, w, at, i, QR);
             double value = dot(n, Gi, x);
             if (value > g[i] + redundancy) {
                 int feasible = 1;

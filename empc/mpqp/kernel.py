@@ -357,7 +357,7 @@ class Explorer:
         """The rows [G_f, g_f] of the facets found to bound Theta_f."""
         pairs = self._pool("boundary").reshape(-1, 2)
         rows = self._pool("facet_at")[pairs[:, 0]] + pairs[:, 1]
-        return list(np.column_stack([self._pool("G").reshape(-1, self.n)[rows], self._pool("g")[rows]]))
+        return np.column_stack([self._pool("G").reshape(-1, self.n)[rows], self._pool("g")[rows]])
 
 
 def load_compiled(module, wrapper):

@@ -110,7 +110,7 @@ class _Enumerator:
         # bounds Theta_f (a support hyperplane along a whole facet of a region: a facet of Theta_f);
         # and the facets where a point-wise cover met the boundary at a piece, candidates only (a
         # piece near a corner of Theta_f: on pop_mpqp1_007 such rows cut off 2,778 regions' centres)
-        self.boundary: list[np.ndarray] = []
+        self.boundary: list[np.ndarray] = []          # rows, or blocks of rows from the kernel
         self.boundary_at_points: list[np.ndarray] = []
         self.rng = np.random.default_rng(0)
 
@@ -607,9 +607,10 @@ class _Enumerator:
         at_points = at_points[[self._bounds_theta_f(row) for row in at_points]]
         # [G | g | 0] for the certified facets, [G | g | 1] for the rest; unique (facets are found once
         # from each region beside them) sorts a certified row before its copy
-        rows = np.unique(np.vstack([np.hstack([r, [0.0]]) for r in self.boundary] +
-                                   [np.hstack([np.vstack([at_points, box]),
-                                               np.ones((len(at_points) + 2 * self.n, 1))])]), axis=0)
+        certified = np.vstack(self.boundary + [np.empty((0, self.n + 1))])
+        rows = np.unique(np.block([[certified, np.zeros((len(certified), 1))],
+                                   [np.vstack([at_points, box]), np.ones((len(at_points) + 2 * self.n, 1))]]),
+                         axis=0)
         if len(rows) > 256:
             # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel
             # takes, before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
@@ -677,7 +678,7 @@ class _CompiledEnumerator(_Enumerator):
             last_report = self._report(started, last_report, state.order.n, state.order.n - state.head,
                                        self.lp.count + state.lps)
         self.lp.count += state.lps
-        self.boundary += self.explorer.boundary()
+        self.boundary.append(self.explorer.boundary())
         return time.perf_counter() - started
 
     def stacked(self):
