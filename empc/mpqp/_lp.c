@@ -6,7 +6,7 @@
  * when c lies in the span of the working set, drop a row of negative multiplier, or stop (optimal, the
  * multipliers are a dual certificate). Bland's rule (smallest index) on both choices prevents cycling.
  * The working set has at most n rows and n is small (<= ~10): its orthonormal basis grows by one
- * Gram-Schmidt step per row added and is recomputed from the row that leaves on.
+ * Gram-Schmidt step per row added, and Givens rotations take out a row that leaves.
  *
  * The library is loaded with ctypes (empc/mpqp/kernel.py); the module init only makes it importable.
  */
@@ -75,18 +75,45 @@ static int append(int n, int k, const double *a, double *Q, double *R)
     return 1;
 }
 
+/* The factors of A_W' = Q R (k columns) without column drop: the columns after it move one left, and
+ * Givens rotations of rows (j, j + 1) of R, and of columns (j, j + 1) of Q, restore R's triangle (Golub
+ * and Van Loan, Matrix Computations, 4th ed., sec. 6.5.2); Q keeps its first k - 1 columns. */
+static void drop_column(int n, int k, int drop, double *Q, double *R)
+{
+    for (int j = drop; j < k - 1; j++)
+        for (int i = 0; i <= j + 1; i++) R[i * MAX_N + j] = R[i * MAX_N + j + 1];
+    for (int j = drop; j < k - 1; j++) {
+        double a = R[j * MAX_N + j], b = R[(j + 1) * MAX_N + j], r = sqrt(a * a + b * b);
+        if (r == 0.0) continue;
+        double c = a / r, s = b / r, *qj = Q + (size_t)j * n, *qk = qj + n;
+        R[j * MAX_N + j] = r;
+        R[(j + 1) * MAX_N + j] = 0.0;
+        for (int l = j + 1; l < k - 1; l++) {
+            double u = R[j * MAX_N + l], v = R[(j + 1) * MAX_N + l];
+            R[j * MAX_N + l] = c * u + s * v;
+            R[(j + 1) * MAX_N + l] = c * v - s * u;
+        }
+        for (int l = 0; l < n; l++) {
+            double u = qj[l], v = qk[l];
+            qj[l] = c * u + s * v;
+            qk[l] = c * v - s * u;
+        }
+    }
+}
+
 /* max c'x s.t. A x <= b (A m x n, row-major), starting from x feasible with the working set W (*size rows
  * of A tight at x; none from an interior point). On return x is the last point, W and *size its working
  * set, y (m) the multipliers of the working set (0 elsewhere) when optimal; the LP stops early
  * (LP_ABOVE) once c'x > above, since c'x only grows. The slacks b - A x are kept up to date step by
  * step. QR (2 n n doubles, or NULL) holds the working set's factors Q and R (columns of Q, then the
- * rows of R, both of stride n): on entry those of the given W, which are not recomputed then (they
- * are a function of its rows in order: appended one after another, as here), on return the last W's. */
+ * rows of R, both of stride n): on entry those of the given W (where the LP that ended there left
+ * them, instead of factoring W again), on return the last W's. */
 static int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
                    int max_iterations, double above, int *W, int *size, double *QR)
 {
     int k = 0, status = LP_ITERATIONS;
-    double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], qc[MAX_N], z[MAX_N];
+    double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], d1[MAX_N], qc[MAX_N], z[MAX_N];
+    int projected = 0;              /* d1 = c minus its projections on Q's first `projected` columns */
     if (n > MAX_N || *size > n) return LP_ITERATIONS;
     if (dot(n, c, x) > above) return LP_ABOVE;
     /* small LPs (the minimal forms', ~10^6 per enumeration) on the stack, larger ones on the heap */
@@ -118,15 +145,18 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
     for (int l = 0; l < n; l++) cnorm += c[l] * c[l];
     cnorm = sqrt(cnorm);
     for (int iteration = 0; iteration < max_iterations; iteration++) {
-        /* d = c minus its projection on span(A_W') */
-        memcpy(d, c, (size_t)n * sizeof(double));
-        for (int j = 0; j < k; j++) {
+        /* d = c minus its projection on span(A_W'), one column after another: after a row is added
+         * only the new column's (the same sums as from the start) */
+        if (projected == 0) memcpy(d1, c, (size_t)n * sizeof(double));
+        for (int j = projected; j < k; j++) {
             const double *q = Q + (size_t)j * n;
             double dot = 0.0;
             for (int l = 0; l < n; l++) dot += q[l] * c[l];
             qc[j] = dot;
-            for (int l = 0; l < n; l++) d[l] -= dot * q[l];
+            for (int l = 0; l < n; l++) d1[l] -= dot * q[l];
         }
+        projected = k;
+        memcpy(d, d1, (size_t)n * sizeof(double));
         double dnorm = 0.0;
         for (int l = 0; l < n; l++) dnorm += d[l] * d[l];
         dnorm = sqrt(dnorm);
@@ -186,13 +216,8 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
         }
         working[W[drop]] = 0;
         for (int j = drop; j < k - 1; j++) W[j] = W[j + 1];
-        k--;
-        int rebuilt = 1;                  /* the basis of the rows after it (those before keep theirs) */
-        for (int j = drop; j < k && rebuilt; j++) rebuilt = append(n, j, A + (size_t)W[j] * n, Q, R);
-        if (!rebuilt) {
-            status = LP_DEPENDENT;
-            break;
-        }
+        drop_column(n, k--, drop, Q, R);
+        projected = 0;
     }
     *size = k;
     if (QR != NULL) {
