@@ -243,13 +243,15 @@ static double farkas(int count, int n, const double *A, const double *b, const d
                      double *yb)
 {
     double residual = 0.0;
+    int S[MAX_N + 1], size = 0;         /* the rows of y > 0: the LP's working set (n at most) */
     *yb = 0.0;
-    for (int q = 0; q < count; q++)
-        if (y[q] > 0.0) *yb += y[q] * b[q];
+    for (int q = 0; q < count && size <= MAX_N; q++)
+        if (y[q] > 0.0) S[size++] = q;
+    if (size > MAX_N) return INFINITY;
+    for (int j = 0; j < size; j++) *yb += y[S[j]] * b[S[j]];
     for (int l = 0; l < n; l++) {
         double s = -c[l];
-        for (int q = 0; q < count; q++)
-            if (y[q] > 0.0) s += y[q] * A[(size_t)q * n + l];
+        for (int j = 0; j < size; j++) s += y[S[j]] * A[(size_t)S[j] * n + l];
         residual += fabs(s);
     }
     return residual;
