@@ -105,16 +105,16 @@ static void drop_column(int n, int k, int drop, double *Q, double *R)
  * of A tight at x; none from an interior point). On return x is the last point, W and *size its working
  * set, y (m) the multipliers of the working set (0 elsewhere) when optimal; the LP stops early
  * (LP_ABOVE) once c'x > above, since c'x only grows. The slacks b - A x are kept up to date step by
- * step. QR (2 n n doubles, or NULL) holds the working set's factors Q and R (columns of Q, then the
- * rows of R, both of stride n): on entry those of the given W (where the LP that ended there left
- * them, instead of factoring W again), on return the last W's. */
+ * step. QR (2 n n doubles; NULL only without a working set given) holds the working set's factors Q and
+ * R (columns of Q, then the rows of R, both of stride n): on entry those of the given W (where the LP
+ * that ended there left them, instead of factoring W again), on return the last W's. */
 static int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
                    int max_iterations, double above, int *W, int *size, double *QR)
 {
-    int k = 0, status = LP_ITERATIONS;
+    int k, status = LP_ITERATIONS;
     double Q[MAX_N * MAX_N], R[MAX_N * MAX_N], d[MAX_N], d1[MAX_N], qc[MAX_N], z[MAX_N];
     int projected = 0;              /* d1 = c minus its projections on Q's first `projected` columns */
-    if (n > MAX_N || *size > n) return LP_ITERATIONS;
+    if (n > MAX_N || *size > n || (*size > 0 && QR == NULL)) return LP_ITERATIONS;
     if (dot(n, c, x) > above) return LP_ABOVE;
     /* small LPs (the minimal forms', ~10^6 per enumeration) on the stack, larger ones on the heap */
     double small[LP_STACK];
@@ -133,13 +133,9 @@ static int simplex(int m, int n, const double *A, const double *b, const double 
         for (int l = 0; l < n; l++) At[(size_t)l * m + i] = a[l];
         slack[i] = b[i] - dot(n, a, x);
     }
-    if (QR != NULL && *size > 0) {
-        k = *size;
-        memcpy(Q, QR, (size_t)k * n * sizeof(double));
-        for (int i = 0; i < k; i++) memcpy(R + i * MAX_N + i, QR + (size_t)n * n + i * n + i, (size_t)(k - i) * sizeof(double));
-    }
-    for (; k < *size; k++)                  /* the working set given (a row dependent on those before: not) */
-        if (!append(n, k, A + (size_t)W[k] * n, Q, R)) break;
+    k = *size;                                          /* the working set given, with its factors */
+    if (k > 0) memcpy(Q, QR, (size_t)k * n * sizeof(double));
+    for (int i = 0; i < k; i++) memcpy(R + i * MAX_N + i, QR + (size_t)n * n + i * n + i, (size_t)(k - i) * sizeof(double));
     for (int j = 0; j < k; j++) working[W[j]] = 1;
     double cnorm = 0.0;
     for (int l = 0; l < n; l++) cnorm += c[l] * c[l];
