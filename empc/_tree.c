@@ -3,6 +3,8 @@
  * counts and key, so the same split bitwise, with four sorts and a merge per normal in place of numpy's
  * sorts and cumulative sums over (normals x thresholds) arrays.
  *
+ * extents gives the sweep its vertex extents (min and max per point set, in place of numpy's reduceat).
+ *
  * The library is loaded with ctypes (tree.py); the module init only makes it importable.
  */
 #define PY_SSIZE_T_CLEAN
@@ -11,10 +13,38 @@
 #include <stdlib.h>
 #include <string.h>
 
-static int ascending(const void *a, const void *b)
+/* Sorts x[0 .. n - 1] ascending: quicksort on the median of three, insertion sort below 16 entries
+ * (qsort's comparator calls were a third of the sweep). */
+static void sort(double *x, int n)
 {
-    const double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
+    while (n > 16) {
+        double *a = x, *b = x + n / 2, *c = x + n - 1, pivot, t;
+        int i = 0, j = n - 1;
+        if (*b < *a) t = *a, *a = *b, *b = t;
+        if (*c < *b) t = *b, *b = *c, *c = t;
+        if (*b < *a) t = *a, *a = *b, *b = t;
+        pivot = *b;
+        for (;;) {                       /* Hoare partition: x[0 .. j] <= pivot <= x[j + 1 .. n - 1] */
+            while (x[i] < pivot) ++i;
+            while (pivot < x[j]) --j;
+            if (i >= j) break;
+            t = x[i], x[i] = x[j], x[j] = t;
+            ++i, --j;
+        }
+        if (j + 1 < n - j - 1) {         /* recurse on the smaller side, loop on the larger */
+            sort(x, j + 1);
+            x += j + 1, n -= j + 1;
+        } else {
+            sort(x + j + 1, n - j - 1);
+            n = j + 1;
+        }
+    }
+    for (int i = 1; i < n; ++i) {
+        double v = x[i];
+        int j = i - 1;
+        for (; j >= 0 && v < x[j]; --j) x[j + 1] = x[j];
+        x[j + 1] = v;
+    }
 }
 
 /* key a < key b, lexicographically over 5 entries */
@@ -53,7 +83,7 @@ int sweep(int m, int k, int L, const double *lo, const double *hi, const int *la
             if (enter < list[2][law[r]]) list[2][law[r]] = enter;
             if (leave > list[3][law[r]]) list[3][law[r]] = leave;
         }
-        for (q = 0; q < 4; ++q) qsort(list[q], (size_t)size[q], sizeof(double), ascending);
+        for (q = 0; q < 4; ++q) sort(list[q], size[q]);
         for (t = 0; t < total - 1; ++t) {
             double v = 0.0, w = INFINITY, gap;
             int low = -1, nL, nR, lawsL, lawsR;
@@ -84,6 +114,32 @@ int sweep(int m, int k, int L, const double *lo, const double *hi, const int *la
         }
     }
     return best;
+}
+
+/* The extents of k point sets along m normals (_extents of tree.py): lo[i k + r], hi[i k + r] the smallest
+ * and largest P[v m + i] over the points v = first[r] .. first[r + 1] - 1, P the points' projections
+ * (row-major, a row per point, a column per normal). The same values as numpy's minimum / maximum.reduceat
+ * over the rows (min and max are exact; a zero may differ in sign), each set's extremes gathered in work
+ * (2 m doubles). */
+void extents(int m, int k, const int *first, const double *P, double *lo, double *hi, double *work)
+{
+    double *low = work, *high = work + m;
+    int r, i, v;
+    for (r = 0; r < k; ++r) {
+        memcpy(low, P + (size_t)first[r] * m, (size_t)m * sizeof(double));
+        memcpy(high, low, (size_t)m * sizeof(double));
+        for (v = first[r] + 1; v < first[r + 1]; ++v) {
+            const double *row = P + (size_t)v * m;
+            for (i = 0; i < m; ++i) {
+                low[i] = row[i] < low[i] ? row[i] : low[i];
+                high[i] = row[i] > high[i] ? row[i] : high[i];
+            }
+        }
+        for (i = 0; i < m; ++i) {
+            lo[(size_t)i * k + r] = low[i];
+            hi[(size_t)i * k + r] = high[i];
+        }
+    }
 }
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_tree", NULL, -1, NULL, NULL, NULL, NULL, NULL};

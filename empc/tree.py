@@ -74,8 +74,10 @@ Smaller partitions (the shipped controllers) are built exactly throughout, with 
 gives the smallest depth in seconds. A node sweeps at most ``_MAX_DIRECTIONS`` facet normals (a
 deterministic sample beyond); sweeps are vectorised over blocks of at most ``_BLOCK`` entries, and those
 without sample points (all of a large partition's) run in C where built (``_tree.c``: the same splits
-bitwise, 1.1-2x faster builds on partitions of 331-1047 regions). LPs are
-solved only for regions whose ball fails, vertices only for the parts a hyperplane cuts. The table-size
+bitwise, 1.1-2x faster builds on partitions of 331-1047 regions), as does gathering the vertex extents
+they sweep. LPs are solved only for regions whose ball fails, all of a node's in one call of the
+enumerator kernel's LP where built (``balls`` in ``_lp.c``: the same LP from the same start as one by
+one), vertices only for the parts a hyperplane cuts. The table-size
 budget is checked before building (against the smallest tree possible: n_laws - 1 nodes, or
 n_laws / lattice_laws - 1 with lattice leaves) and at every node.
 """
@@ -158,6 +160,9 @@ class _Kernel:
         self._sweep = lib.sweep
         self._sweep.restype = integer
         self._sweep.argtypes = [integer] * 3 + [pointer] * 3 + [real] + [pointer] * 3
+        self._extents = lib.extents
+        self._extents.restype = None
+        self._extents.argtypes = [integer] * 2 + [pointer] * 5
 
     def sweep(self, lo, hi, law, n_laws):
         """_sweep without sample points: the same (key, row, b), or None."""
@@ -168,6 +173,14 @@ class _Kernel:
         row = self._sweep(m, k, n_laws, lo.ctypes.data, hi.ctypes.data, law.ctypes.data, tol.REDUNDANCY,
                           work.ctypes.data, key.ctypes.data, ctypes.addressof(b))
         return None if row < 0 else ((0.0, *key.tolist()), row, b.value)
+
+    def extents(self, P, first, lo, hi):
+        """lo, hi (m, k; contiguous, written) the min and max of the columns of P (points x m) over the
+        rows first[r] .. first[r + 1] - 1 (first: k + 1 intc)."""
+        P = np.ascontiguousarray(P, float)
+        work = np.empty(2 * P.shape[1])
+        self._extents(P.shape[1], len(first) - 1, first.ctypes.data, P.ctypes.data, lo.ctypes.data, hi.ctypes.data,
+                      work.ctypes.data)
 
 
 #: The compiled split sweep, None where empc was installed without a C compiler.
@@ -629,8 +642,10 @@ class _Builder:
                                     (r.center - c) / s))
         rows = np.vstack(self.G)
         self.A, self.b, row_plane = _merge_hyperplanes(rows, np.concatenate(self.h))
+        self.rows, self.bounds = rows, np.concatenate(self.h)    # all regions' rows, region r's at span[r]
+        self.span = _spans([len(h) for h in self.h])
         row_sign = np.sign(np.einsum("ij,ij->i", rows, self.A[row_plane]))     # +1: region on the left
-        ends = np.cumsum([len(h) for h in self.h])
+        ends = self.span[:, 1]
         self.facets = list(zip(np.split(row_plane, ends[:-1]), np.split(row_sign, ends[:-1])))
         self.vertices = corners
         samples = 0 if large else _SAMPLES
@@ -721,20 +736,25 @@ class _Builder:
         equals max over regions i of min over the laws j >= law i on part i (Tarela and Martinez 1999,
         "Region configurations for realizability of lattice piecewise-linear models", Math. Comput.
         Modelling 30). A term whose set holds another's is never the larger one and is dropped."""
-        local = np.searchsorted(laws, self.labels[S])
         coeffs = self.laws_t[laws]                                   # (pieces, nu, n + 1)
         slack = _LATTICE_SLACK * max(1.0, float(np.max(np.abs(coeffs))))
         bits = 1 << np.arange(len(laws))
-        values = [np.einsum("vi,jki->vkj", np.hstack([v, np.ones((len(v), 1))]), coeffs) for v in V]
+        counts = [len(v) for v in V]                                 # all parts' vertices at once
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        points = np.vstack(V)
+        values = np.einsum("vi,jki->vkj", np.hstack([points, np.ones((len(points), 1))]), coeffs)
+        own = np.repeat(np.searchsorted(laws, self.labels[S]), counts)    # each vertex's region's law
         terms = []
         for k in range(coeffs.shape[1]):
-            masks = {int(bits[np.min(y[:, k] - y[:, k, [i]], axis=0) >= -slack].sum())
-                     for y, i in zip(values, local)}
+            y = values[:, k]                                         # (vertices, pieces)
+            mine = y[np.arange(len(y)), own]
+            above = np.minimum.reduceat(y - mine[:, None], first, axis=0) >= -slack     # (regions, pieces)
+            masks = {int(m) for m in above @ bits}
             masks = sorted(m for m in masks if not any(o != m and o & m == o for o in masks))
-            for y, i in zip(values, local):
-                lattice = np.max([np.min(y[:, k][:, (m & bits) != 0], axis=1) for m in masks], axis=0)
-                if np.max(np.abs(lattice - y[:, k, i])) > 2 * slack:
-                    return None
+            member = (np.array(masks)[:, None] & bits) != 0          # (terms, pieces)
+            lattice = np.max(np.min(np.where(member, y[:, None, :], np.inf), axis=2), axis=1)
+            if np.max(np.abs(lattice - mine)) > 2 * slack:
+                return None
             terms.append(masks)
         return terms
 
@@ -750,9 +770,7 @@ class _Builder:
         if len(doubtful):
             W = W.copy()
             G, h = _cell(self.Gb, self.hb, path)
-            for k in doubtful:
-                r = S[k]
-                W[k], rho[k] = self._ball(np.vstack([self.G[r], G]), np.concatenate([self.h[r], h]), W[k])
+            W[doubtful], rho[doubtful] = self._balls(self.rows, self.bounds, self.span[S[doubtful]], G, h, W[doubtful])
         keep = np.flatnonzero(rho > tol.REDUNDANCY)
         return S[keep], W[keep], rho[keep], [V[k] for k in keep]
 
@@ -765,20 +783,38 @@ class _Builder:
         Gc, hc = _cell(self.Gb, self.hb, path)
         W, rho, V = W.copy(), rho.copy(), list(V)
         new = slice(len(hc) - fresh, None)                   # the rows of those hyperplanes
-        for k, r in enumerate(S):
-            cut = np.max(Gc[new] @ V[k].T - hc[new, None], axis=1) > tol.REDUNDANCY
-            if cut.any():
-                G, h = np.vstack([self.G[r], Gc]), np.concatenate([self.h[r], hc])
-                facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
-                facet[len(h) - fresh:] |= cut
-                centre, radius = self._ball(G[facet], h[facet], W[k])
-                if radius > rho[k]:
-                    W[k], rho[k] = centre, radius
-                try:
-                    V[k] = vertices(self.lp, G[facet], h[facet], W[k])
-                except QhullError:
-                    self.inexact.add(int(r))
+        counts = [len(v) for v in V]                         # each part's vertices beyond each new row
+        beyond = np.maximum.reduceat(np.vstack(V) @ Gc[new].T - hc[new], np.cumsum([0] + counts[:-1]),
+                                     axis=0) > tol.REDUNDANCY
+        cut = np.flatnonzero(beyond.any(axis=1))
+        if not len(cut):
+            return W, rho, V
+        parts = []                                           # (k, the rows of a cut part's facets)
+        for k in cut:
+            G, h = np.vstack([self.G[S[k]], Gc]), np.concatenate([self.h[S[k]], hc])
+            facet = np.min(h[:, None] - G @ V[k].T, axis=1) <= _TIGHT
+            facet[len(h) - fresh:] |= beyond[k]
+            parts.append((k, G[facet], h[facet]))
+        centres, radii = self._balls(np.vstack([G for _, G, _ in parts]), np.concatenate([h for _, _, h in parts]),
+                                     _spans([len(h) for _, _, h in parts]), self.Gb[:0], self.hb[:0], W[cut])
+        larger = radii > rho[cut]
+        W[cut[larger]], rho[cut[larger]] = centres[larger], radii[larger]
+        for k, G, h in parts:
+            try:
+                V[k] = vertices(self.lp, G, h, W[k])
+            except QhullError:
+                self.inexact.add(int(S[k]))
         return W, rho, V
+
+    def _balls(self, G, h, span, Gc, hc, T0):
+        """_ball of each polytope {G[a:b] t <= h[a:b], Gc t <= hc}, (a, b) the rows of ``span``, from its
+        row of T0: (centres, radii). The compiled kernel solves them in one call where built (the same LP
+        from the same start); _ball the ones it leaves undecided."""
+        centres, radii, decided = self.lp.balls(G, h, span, Gc, hc, T0, _LP_DOUBT)
+        for k in np.flatnonzero(~decided):
+            a, b = span[k]
+            centres[k], radii[k] = self._ball(np.vstack([G[a:b], Gc]), np.concatenate([h[a:b], hc]), T0[k])
+        return centres, radii
 
     def _ball(self, G, h, t0):
         """The largest ball in {G t <= h} (unit-norm rows): centre and radius, capped at 1, negative by
@@ -799,15 +835,18 @@ class _Builder:
 
     def _extents(self, D, V):
         """(lo, hi), each (len(D), len(V)): the smallest and largest D[i]'v over the vertices v in V[k]."""
-        counts = np.array([len(v) for v in V])
-        seg = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        first = np.zeros(len(V) + 1, dtype=np.intc)
+        np.cumsum([len(v) for v in V], out=first[1:])
         V = np.vstack(V)
-        lo, hi = np.empty((len(D), len(seg))), np.empty((len(D), len(seg)))
+        lo, hi = np.empty((len(D), len(first) - 1)), np.empty((len(D), len(first) - 1))
         step = max(1, _BLOCK // len(V))
         for i in range(0, len(D), step):
             P = V @ D[i:i + step].T
-            lo[i:i + step] = np.minimum.reduceat(P, seg, axis=0).T
-            hi[i:i + step] = np.maximum.reduceat(P, seg, axis=0).T
+            if KERNEL is not None:
+                KERNEL.extents(P, first, lo[i:i + step], hi[i:i + step])
+            else:
+                lo[i:i + step] = np.minimum.reduceat(P, first[:-1], axis=0).T
+                hi[i:i + step] = np.maximum.reduceat(P, first[:-1], axis=0).T
         return lo, hi
 
     def _directions(self, S, count=_MAX_DIRECTIONS):
@@ -870,6 +909,12 @@ def _cell(Gb, hb, path):
     """The half-spaces G t <= h of a cell: the box Gb t <= hb and the sides on its path."""
     return (np.vstack([Gb] + [(1 - 2 * s) * a[None] for a, _, s, _ in path]),
             np.concatenate([hb] + [[(1 - 2 * s) * b] for _, b, s, _ in path]))
+
+
+def _spans(counts):
+    """(start, stop) of consecutive blocks of ``counts`` rows, one row each."""
+    ends = np.cumsum(counts)
+    return np.stack([ends - counts, ends], axis=1)
 
 
 def _sides(lo, hi, b):

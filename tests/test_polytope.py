@@ -302,3 +302,45 @@ def test_highs_model_is_not_the_callers_array():
     reference = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * 3, method="highs")
     assert reference.status == 0 and np.max(A @ x - b) <= 1e-9
     assert c @ x == pytest.approx(reference.fun, abs=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 8])
+def test_kernel_balls_are_the_single_lps(n, monkeypatch):
+    """LPCounter.balls (the tree's balls of parts in a cell, one kernel call) on random polytopes sharing
+    common rows, some empty or thin: where decided, the same centre and radius bitwise as the LP solved
+    alone through LPCounter.solve from the same start, and HiGHS's radius; undecided exactly where that
+    LP ends near 0 or not at an optimum. Without the kernel nothing is decided."""
+    rng = np.random.default_rng(80 + n)
+    blocks, starts = [], []
+    for trial in range(30):
+        A, b, x0 = polytope(rng, 4 * n, n)
+        if trial % 5 == 4:                   # a slab of half-width w about x0: thin (undecided) or empty
+            a = unit_rows(rng, 1, n)
+            w = [1e-9, -0.1, 3e-8][(trial // 5) % 3]
+            A, b = np.vstack([A, a, -a]), np.concatenate([b, [a[0] @ x0 + w, -a[0] @ x0 + w]])
+        blocks.append((A, b))
+        starts.append(x0)
+    Gc, hc = unit_rows(rng, n, n), np.full(n, 2.0)
+    G, h = np.vstack([A for A, _ in blocks]), np.concatenate([b for _, b in blocks])
+    ends = np.cumsum([len(b) for _, b in blocks])
+    span = np.stack([ends - [len(b) for _, b in blocks], ends], axis=1)
+    T0 = np.array(starts)
+    doubt = 1e-7
+    centres, radii, decided = LPCounter().balls(G, h, span, Gc, hc, T0, doubt)
+    assert 20 <= decided.sum() < len(decided) and np.any(radii[decided] < 0)
+    for k, ((A, b), t0) in enumerate(zip(blocks, starts)):
+        A, b = np.vstack([A, Gc]), np.concatenate([b, hc])
+        M = np.zeros((len(A) + 1, n + 1))
+        M[:-1, :n], M[:-1, n], M[-1, n] = A, 1.0, 1.0
+        rhs = np.append(b, 1.0)
+        start = np.append(t0, min(1.0, np.min(b - A @ t0)))
+        x = start.copy()
+        status, _ = KERNEL.lp_max(M, rhs, M[-1].copy(), x)
+        alone = status == 0 and np.max(M @ x - rhs) <= 1e-8 and abs(x[n]) >= doubt
+        assert decided[k] == alone, k
+        if decided[k]:
+            assert centres[k].tobytes() == x[:n].tobytes() and radii[k] == x[n]
+            exact = linprog(-M[-1], A_ub=M, b_ub=rhs, bounds=[(None, None)] * (n + 1), method="highs")
+            assert radii[k] == pytest.approx(-exact.fun, abs=1e-9)
+    monkeypatch.setattr(polytope_module, "KERNEL", None)
+    assert not LPCounter().balls(G, h, span, Gc, hc, T0, doubt)[2].any()

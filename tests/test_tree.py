@@ -624,9 +624,10 @@ def test_the_tree_kernel_is_built():
 @pytest.mark.parametrize("seed", range(40))
 def test_compiled_sweep_is_the_python_sweep(seed, monkeypatch):
     # extents on a coarse grid (ties between regions' and laws' thresholds, empty gaps) and in general
-    # position; one region (nothing admissible) up to 40; the same key, normal and offset, or None
+    # position; one region (nothing admissible) up to 40, and up to 400 (the sort's quicksort above 16
+    # entries, with many equal keys on the grid); the same key, normal and offset, or None
     rng = np.random.default_rng(seed)
-    m, k = int(rng.integers(1, 12)), int(rng.integers(1, 41))
+    m, k = int(rng.integers(1, 12)), int(rng.integers(1, 41 if seed < 30 else 400))
     n_laws = int(rng.integers(1, k + 1))
     law = np.concatenate([np.arange(n_laws), rng.integers(0, n_laws, k - n_laws)])
     rng.shuffle(law)
@@ -643,6 +644,21 @@ def test_compiled_sweep_is_the_python_sweep(seed, monkeypatch):
         assert python is None
     if python is not None:
         assert compiled[0] == python[0] and compiled[1] == python[1] and compiled[2] == python[2]
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_extents_are_numpys(seed):
+    # point sets of 1-60 points (ties, a set of one) along 1-300 normals: the same min and max
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(1, 61, int(rng.integers(1, 30)))
+    P = rng.standard_normal((counts.sum(), int(rng.integers(1, 301))))
+    if seed % 2:
+        P = np.round(P * 2) / 2
+    first = np.concatenate([[0], np.cumsum(counts)]).astype(np.intc)
+    lo, hi = np.empty((P.shape[1], len(counts))), np.empty((P.shape[1], len(counts)))
+    empc.tree.KERNEL.extents(P, first, lo, hi)
+    assert np.array_equal(lo, np.minimum.reduceat(P, first[:-1], axis=0).T)        # (0.0 and -0.0 equal)
+    assert np.array_equal(hi, np.maximum.reduceat(P, first[:-1], axis=0).T)
 
 
 def test_compiled_sweep_builds_the_same_tree(coarse_case, monkeypatch):

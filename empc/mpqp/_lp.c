@@ -275,6 +275,52 @@ static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y,
     return residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * min_radius ? 0 : 2;
 }
 
+/* The largest balls in count polytopes {G t <= h} (unit-norm rows, radii capped at 1): polytope k is rows
+ * span[2k] .. span[2k + 1] - 1 of G (n columns) and h, and the mc rows of (Gc, hc) common to all. These are
+ * the tree's balls of regions' parts in a cell (empc/tree.py), one call per node instead of one LP through
+ * Python each. Polytope k's LP, max r s.t. G t + r <= h and r <= 1, starts from row k of x0 (count x
+ * (n + 1), a feasible [t; r]). It is decided (decided[k] = 1, its point in centre[k] and radius[k]) when it
+ * ends optimal, within `feasibility` on every row, with |r| >= doubt; decided[k] = 0 leaves polytope k to
+ * the caller (DAQP, and HiGHS near 0). Returns the number decided, or -1 out of memory. */
+int balls(int count, int n, const int *span, const double *G, const double *h, int mc, const double *Gc,
+          const double *hc, const double *x0, double feasibility, double doubt, double *centre, double *radius,
+          unsigned char *decided)
+{
+    const int n1 = n + 1;
+    int most = 0, done = 0;
+    for (int k = 0; k < count; k++)
+        if (span[2 * k + 1] - span[2 * k] > most) most = span[2 * k + 1] - span[2 * k];
+    const size_t rows_max = (size_t)most + mc + 1;
+    double *A = malloc((rows_max * (n1 + 2) + 2 * (size_t)n1) * sizeof(double));
+    if (A == NULL) return -1;
+    double *b = A + rows_max * n1, *y = b + rows_max, *c = y + rows_max, *x = c + n1;
+    memset(c, 0, (size_t)n1 * sizeof(double));
+    c[n] = 1.0;
+    for (int k = 0; k < count; k++) {
+        const int own = span[2 * k + 1] - span[2 * k], rows = own + mc;
+        for (int i = 0; i < rows; i++) {
+            const double *Gi = i < own ? G + ((size_t)span[2 * k] + i) * n : Gc + (size_t)(i - own) * n;
+            memcpy(A + (size_t)i * n1, Gi, (size_t)n * sizeof(double));
+            A[(size_t)i * n1 + n] = 1.0;
+            b[i] = i < own ? h[span[2 * k] + i] : hc[i - own];
+        }
+        memcpy(A + (size_t)rows * n1, c, (size_t)n1 * sizeof(double));
+        b[rows] = 1.0;
+        memcpy(x, x0 + (size_t)k * n1, (size_t)n1 * sizeof(double));
+        int ok = lp_max(rows + 1, n1, A, b, c, x, y, 50 * (rows + 1 + n1), INFINITY) == LP_OPTIMAL;
+        for (int i = 0; i <= rows && ok; i++)
+            if (dot(n1, A + (size_t)i * n1, x) - b[i] > feasibility) ok = 0;
+        decided[k] = ok && fabs(x[n]) >= doubt;
+        if (decided[k]) {
+            memcpy(centre + (size_t)k * n, x, (size_t)n * sizeof(double));
+            radius[k] = x[n];
+            done++;
+        }
+    }
+    free(A);
+    return done;
+}
+
 /* The first row a ray from c meets, if it meets it alone (by 1e-9 relative in the ray's parameter), else
  * -1: the ray c + t d meets row j at t = slack[j] / rate[j] (slack[j] = g_j - G_j c, rate[j] = G_j d) if
  * rate[j] > 1e-12; rows of infinite bound (switched off) are passed by. */

@@ -50,6 +50,10 @@ class Kernel:
         self._exchange_pieces.restype = _INT
         self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER,
                                           _POINTER] + [_DOUBLE] * 5 + [_POINTER]
+        self._balls = lib.balls
+        self._balls.restype = _INT
+        self._balls.argtypes = [_INT, _INT] + [_POINTER] * 3 + [_INT] + [_POINTER] * 3 + [_DOUBLE] * 2 + \
+            [_POINTER] * 3
         self.lib = lib
         for name, restype, argtypes in _EXPLORER_FUNCTIONS:
             getattr(lib, name).restype, getattr(lib, name).argtypes = restype, argtypes
@@ -90,6 +94,19 @@ class Kernel:
         if lps < 0:
             raise MemoryError("the kernel's exchange_pieces")
         return keep.tolist(), lps
+
+    def balls(self, G, h, span, Gc, hc, x0, feasibility, doubt):
+        """The largest balls in the polytopes {G[span[k, 0]:span[k, 1]] t <= h[...], Gc t <= hc}, radii
+        capped at 1, from the feasible [t; r] of x0's rows (see ``balls`` in _lp.c): (centres, radii,
+        decided), the first two valid where decided. Arrays contiguous, float64 and span intc."""
+        count, n = x0.shape[0], x0.shape[1] - 1
+        centres, radii = np.zeros((count, n)), np.full(count, np.nan)
+        decided = np.zeros(count, dtype=np.uint8)
+        if self._balls(count, n, span.ctypes.data, G.ctypes.data, h.ctypes.data, len(hc), Gc.ctypes.data,
+                       hc.ctypes.data, x0.ctypes.data, feasibility, doubt, centres.ctypes.data, radii.ctypes.data,
+                       decided.ctypes.data) < 0:
+            raise MemoryError("the kernel's balls")
+        return centres, radii, decided.astype(bool)
 
     def lp_max(self, A, b, c, x):
         """max c'x s.t. A x <= b from the feasible x (updated in place): (status, multipliers); status 0

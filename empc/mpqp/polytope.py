@@ -97,6 +97,24 @@ class LPCounter:
         # DAQP also reports thin but feasible sets (width ~1e-7) as infeasible: HiGHS decides.
         return self._highs(c, A_ub, b_ub, A_eq, b_eq, upper)
 
+    def balls(self, G, h, span, Gc, hc, T0, doubt):
+        """The largest balls in the polytopes {G[a:b] t <= h[a:b], Gc t <= hc}, (a, b) the rows of ``span``
+        (unit-norm rows), radii capped at 1, by the compiled kernel in one call, each LP from its row of
+        T0 (a point of it) with the radius its least slack: (centres, radii, decided). A ball is decided
+        where the LP ends at an optimum within ``_DAQP_FEASIBILITY`` of every row and of radius at least
+        ``doubt`` in magnitude; the caller solves the others (all of them without the kernel)."""
+        count, n = T0.shape
+        if KERNEL is None or not count:
+            return np.zeros((count, n)), np.full(count, np.nan), np.zeros(count, dtype=bool)
+        x0 = np.empty((count, n + 1))
+        x0[:, :n] = T0
+        for k, (a, b) in enumerate(span):
+            x0[k, n] = min(1.0, _min(h[a:b] - G[a:b] @ T0[k]), _min(hc - Gc @ T0[k], initial=np.inf))
+        centres, radii, decided = KERNEL.balls(G, h, np.ascontiguousarray(span, dtype=np.intc), Gc, hc, x0,
+                                               _DAQP_FEASIBILITY, doubt)
+        self.count += int(decided.sum())
+        return centres, radii, decided
+
     @staticmethod
     @functools.cache
     def _free_rows(m):
