@@ -109,7 +109,7 @@ class LPCounter:
         x0 = np.empty((count, n + 1))
         x0[:, :n] = T0
         for k, (a, b) in enumerate(span):
-            x0[k, n] = min(1.0, _min(h[a:b] - G[a:b] @ T0[k]), _min(hc - Gc @ T0[k], initial=np.inf))
+            x0[k, n] = min(1.0, _min(h[a:b] - G[a:b] @ T0[k], initial=np.inf), _min(hc - Gc @ T0[k], initial=np.inf))
         centres, radii, decided = KERNEL.balls(G, h, np.ascontiguousarray(span, dtype=np.intc), Gc, hc, x0,
                                                _DAQP_FEASIBILITY, doubt)
         self.count += int(decided.sum())
