@@ -809,8 +809,9 @@ class _Builder:
     def _balls(self, G, h, span, Gc, hc, T0):
         """_ball of each polytope {G[a:b] t <= h[a:b], Gc t <= hc}, (a, b) the rows of ``span``, from its
         row of T0: (centres, radii). The compiled kernel solves them in one call where built (the same LP
-        from the same start); _ball the ones it leaves undecided."""
-        centres, radii, decided = self.lp.balls(G, h, span, Gc, hc, T0, _LP_DOUBT)
+        from the same start), and decides without HiGHS the radii near 0 its multipliers prove at most
+        tol.REDUNDANCY / 2 (a part too thin to keep); _ball the ones it leaves undecided."""
+        centres, radii, decided = self.lp.balls(G, h, span, Gc, hc, T0, _LP_DOUBT, 0.5 * tol.REDUNDANCY)
         for k in np.flatnonzero(~decided):
             a, b = span[k]
             centres[k], radii[k] = self._ball(np.vstack([G[a:b], Gc]), np.concatenate([h[a:b], hc]), T0[k])

@@ -307,16 +307,18 @@ def test_highs_model_is_not_the_callers_array():
 @pytest.mark.parametrize("n", [1, 2, 5, 8])
 def test_kernel_balls_are_the_single_lps(n, monkeypatch):
     """LPCounter.balls (the tree's balls of parts in a cell, one kernel call) on random polytopes sharing
-    common rows, some empty or thin: where decided, the same centre and radius bitwise as the LP solved
-    alone through LPCounter.solve from the same start, and HiGHS's radius; undecided exactly where that
-    LP ends near 0 or not at an optimum. Without the kernel nothing is decided."""
+    common rows, some empty, touching (radius 0) or thin: where decided, the same centre and radius bitwise
+    as the LP solved alone by the kernel from the same start, and HiGHS's radius; decided exactly where
+    that LP ends at an optimum of radius at least doubt in magnitude, or with multipliers that prove the
+    radius at most thin. Without the kernel nothing is decided."""
     rng = np.random.default_rng(80 + n)
     blocks, starts = [], []
-    for trial in range(30):
+    widths = [1e-9, -0.1, 3e-8, 0.0, 2e-10, -1e-9]
+    for trial in range(36):
         A, b, x0 = polytope(rng, 4 * n, n)
-        if trial % 5 == 4:                   # a slab of half-width w about x0: thin (undecided) or empty
+        if trial % 3 == 2:                   # a slab of half-width w about x0
             a = unit_rows(rng, 1, n)
-            w = [1e-9, -0.1, 3e-8][(trial // 5) % 3]
+            w = widths[(trial // 3) % len(widths)]
             A, b = np.vstack([A, a, -a]), np.concatenate([b, [a[0] @ x0 + w, -a[0] @ x0 + w]])
         blocks.append((A, b))
         starts.append(x0)
@@ -325,22 +327,26 @@ def test_kernel_balls_are_the_single_lps(n, monkeypatch):
     ends = np.cumsum([len(b) for _, b in blocks])
     span = np.stack([ends - [len(b) for _, b in blocks], ends], axis=1)
     T0 = np.array(starts)
-    doubt = 1e-7
-    centres, radii, decided = LPCounter().balls(G, h, span, Gc, hc, T0, doubt)
-    assert 20 <= decided.sum() < len(decided) and np.any(radii[decided] < 0)
+    doubt, thin = 1e-7, 5e-10
+    centres, radii, decided = LPCounter().balls(G, h, span, Gc, hc, T0, doubt, thin)
+    certified = 0
     for k, ((A, b), t0) in enumerate(zip(blocks, starts)):
         A, b = np.vstack([A, Gc]), np.concatenate([b, hc])
         M = np.zeros((len(A) + 1, n + 1))
         M[:-1, :n], M[:-1, n], M[-1, n] = A, 1.0, 1.0
         rhs = np.append(b, 1.0)
-        start = np.append(t0, min(1.0, np.min(b - A @ t0)))
-        x = start.copy()
-        status, _ = KERNEL.lp_max(M, rhs, M[-1].copy(), x)
-        alone = status == 0 and np.max(M @ x - rhs) <= 1e-8 and abs(x[n]) >= doubt
-        assert decided[k] == alone, k
+        x = np.append(t0, min(1.0, np.min(b - A @ t0)))
+        status, y = KERNEL.lp_max(M, rhs, M[-1].copy(), x)
+        optimal = status == 0 and np.max(M @ x - rhs) <= 1e-8
+        residual = np.abs(M.T @ y - M[-1]).sum()
+        proof = optimal and abs(x[n]) < doubt and residual <= 1e-4 and y @ rhs + 100 * residual <= thin
+        assert decided[k] == (optimal and abs(x[n]) >= doubt or proof), k
+        certified += proof
         if decided[k]:
             assert centres[k].tobytes() == x[:n].tobytes() and radii[k] == x[n]
             exact = linprog(-M[-1], A_ub=M, b_ub=rhs, bounds=[(None, None)] * (n + 1), method="highs")
             assert radii[k] == pytest.approx(-exact.fun, abs=1e-9)
+            assert not proof or -exact.fun <= thin + 1e-9
+    assert 24 <= decided.sum() < len(decided) and np.any(radii[decided] < 0) and certified >= 2
     monkeypatch.setattr(polytope_module, "KERNEL", None)
-    assert not LPCounter().balls(G, h, span, Gc, hc, T0, doubt)[2].any()
+    assert not LPCounter().balls(G, h, span, Gc, hc, T0, doubt, thin)[2].any()

@@ -280,11 +280,13 @@ static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y,
  * the tree's balls of regions' parts in a cell (empc/tree.py), one call per node instead of one LP through
  * Python each. Polytope k's LP, max r s.t. G t + r <= h and r <= 1, starts from row k of x0 (count x
  * (n + 1), a feasible [t; r]). It is decided (decided[k] = 1, its point in centre[k] and radius[k]) when it
- * ends optimal, within `feasibility` on every row, with |r| >= doubt; decided[k] = 0 leaves polytope k to
- * the caller (DAQP, and HiGHS near 0). Returns the number decided, or -1 out of memory. */
+ * ends optimal, within `feasibility` on every row, with |r| >= doubt or, nearer 0, with its multipliers
+ * proving r <= thin (ball_lp's Farkas test: the part holds no ball of radius above thin, whatever the
+ * rounding); decided[k] = 0 leaves polytope k to the caller (DAQP, and HiGHS near 0). Returns the number
+ * decided, or -1 out of memory. */
 int balls(int count, int n, const int *span, const double *G, const double *h, int mc, const double *Gc,
-          const double *hc, const double *x0, double feasibility, double doubt, double *centre, double *radius,
-          unsigned char *decided)
+          const double *hc, const double *x0, double feasibility, double doubt, double thin, double *centre,
+          double *radius, unsigned char *decided)
 {
     const int n1 = n + 1;
     int most = 0, done = 0;
@@ -311,6 +313,10 @@ int balls(int count, int n, const int *span, const double *G, const double *h, i
         for (int i = 0; i <= rows && ok; i++)
             if (dot(n1, A + (size_t)i * n1, x) - b[i] > feasibility) ok = 0;
         decided[k] = ok && fabs(x[n]) >= doubt;
+        if (ok && !decided[k]) {
+            double yb, residual = farkas(rows + 1, n1, A, b, y, c, &yb);
+            decided[k] = residual <= 1e-4 && yb + 100.0 * residual <= thin;
+        }
         if (decided[k]) {
             memcpy(centre + (size_t)k * n, x, (size_t)n * sizeof(double));
             radius[k] = x[n];
