@@ -640,11 +640,10 @@ class _Builder:
             self.h.append(h)
             corners.append(vertices(self.lp, np.vstack([G, self.Gb]), np.concatenate([h, self.hb]),
                                     (r.center - c) / s))
-        rows = np.vstack(self.G)
-        self.A, self.b, row_plane = _merge_hyperplanes(rows, np.concatenate(self.h))
-        self.rows, self.bounds = rows, np.concatenate(self.h)    # all regions' rows, region r's at span[r]
+        self.rows, self.bounds = np.vstack(self.G), np.concatenate(self.h)    # all regions' rows, r's at span[r]
         self.span = _spans([len(h) for h in self.h])
-        row_sign = np.sign(np.einsum("ij,ij->i", rows, self.A[row_plane]))     # +1: region on the left
+        self.A, self.b, row_plane = _merge_hyperplanes(self.rows, self.bounds)
+        row_sign = np.sign(np.einsum("ij,ij->i", self.rows, self.A[row_plane]))     # +1: region on the left
         ends = self.span[:, 1]
         self.facets = list(zip(np.split(row_plane, ends[:-1]), np.split(row_sign, ends[:-1])))
         self.vertices = corners

@@ -255,11 +255,11 @@ static double farkas(int count, int n, const double *A, const double *b, const d
 
 /* A Chebyshev ball's LP: max r s.t. [G_i, |G_i|] [t; r] <= b_i, the rows (of n1 = n + 1) already in A and
  * b, and r <= cap (added as row rows), from the feasible [t; r] in x. Returns 0 with *radius decided
- * (at least 1e3 min_radius, or proved below min_radius / 2 by the multipliers in y, as
- * empc.mpqp.polytope._proves_bound's first test), or 2 when not decided here (a stopped LP, a point off
- * a row by 1e-8, no proof). A and b hold rows + 1 rows, y rows + 1 entries. */
-static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y, double cap, double min_radius,
-                   double *radius)
+ * (at least large, or proved at most thin by the multipliers in y, as empc.mpqp.polytope._proves_bound's
+ * first test), or 2 when not decided here (a stopped LP, a point off a row by 1e-8, no proof). A and b
+ * hold rows + 1 rows, y rows + 1 entries. */
+static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y, double cap, double large,
+                   double thin, double *radius)
 {
     double *top = A + (size_t)rows * n1;
     memset(top, 0, (size_t)n1 * sizeof(double));
@@ -270,34 +270,31 @@ static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y,
         if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-8) lp = LP_DEPENDENT;
     if (lp != LP_OPTIMAL) return 2;
     *radius = x[n1 - 1];
-    if (*radius >= 1e3 * min_radius) return 0;
+    if (*radius >= large) return 0;
     double yb, residual = farkas(rows + 1, n1, A, b, y, top, &yb);
-    return residual <= 1e-4 && yb + 100.0 * residual <= 0.5 * min_radius ? 0 : 2;
+    return residual <= 1e-4 && yb + 100.0 * residual <= thin ? 0 : 2;
 }
 
 /* The largest balls in count polytopes {G t <= h} (unit-norm rows, radii capped at 1): polytope k is rows
  * span[2k] .. span[2k + 1] - 1 of G (n columns) and h, and the mc rows of (Gc, hc) common to all. These are
  * the tree's balls of regions' parts in a cell (empc/tree.py), one call per node instead of one LP through
- * Python each. Polytope k's LP, max r s.t. G t + r <= h and r <= 1, starts from row k of x0 (count x
- * (n + 1), a feasible [t; r]). It is decided (decided[k] = 1, its point in centre[k] and radius[k]) when it
- * ends optimal, within `feasibility` on every row, with |r| >= doubt or, nearer 0, with its multipliers
- * proving r <= thin (ball_lp's Farkas test: the part holds no ball of radius above thin, whatever the
- * rounding); decided[k] = 0 leaves polytope k to the caller (DAQP, and HiGHS near 0). Returns the number
- * decided, or -1 out of memory. */
+ * Python each. Polytope k's LP (ball_lp) starts from row k of x0 (count x (n + 1), a feasible [t; r]). It is
+ * decided (decided[k] = 1, its point in centre[k] and radius[k]) when it ends optimal, within 1e-8 of every
+ * row, with r >= doubt or with its multipliers proving r <= thin (the part holds no ball of radius above
+ * thin, whatever the rounding; an empty part's negative r too); decided[k] = 0 leaves polytope k to the
+ * caller (DAQP, and HiGHS near 0). Returns the number decided, or -1 out of memory. */
 int balls(int count, int n, const int *span, const double *G, const double *h, int mc, const double *Gc,
-          const double *hc, const double *x0, double feasibility, double doubt, double thin, double *centre,
-          double *radius, unsigned char *decided)
+          const double *hc, const double *x0, double doubt, double thin, double *centre, double *radius,
+          unsigned char *decided)
 {
     const int n1 = n + 1;
     int most = 0, done = 0;
     for (int k = 0; k < count; k++)
         if (span[2 * k + 1] - span[2 * k] > most) most = span[2 * k + 1] - span[2 * k];
     const size_t rows_max = (size_t)most + mc + 1;
-    double *A = malloc((rows_max * (n1 + 2) + 2 * (size_t)n1) * sizeof(double));
+    double *A = malloc((rows_max * (n1 + 2) + (size_t)n1) * sizeof(double));
     if (A == NULL) return -1;
-    double *b = A + rows_max * n1, *y = b + rows_max, *c = y + rows_max, *x = c + n1;
-    memset(c, 0, (size_t)n1 * sizeof(double));
-    c[n] = 1.0;
+    double *b = A + rows_max * n1, *y = b + rows_max, *x = y + rows_max;
     for (int k = 0; k < count; k++) {
         const int own = span[2 * k + 1] - span[2 * k], rows = own + mc;
         for (int i = 0; i < rows; i++) {
@@ -306,20 +303,10 @@ int balls(int count, int n, const int *span, const double *G, const double *h, i
             A[(size_t)i * n1 + n] = 1.0;
             b[i] = i < own ? h[span[2 * k] + i] : hc[i - own];
         }
-        memcpy(A + (size_t)rows * n1, c, (size_t)n1 * sizeof(double));
-        b[rows] = 1.0;
         memcpy(x, x0 + (size_t)k * n1, (size_t)n1 * sizeof(double));
-        int ok = lp_max(rows + 1, n1, A, b, c, x, y, 50 * (rows + 1 + n1), INFINITY) == LP_OPTIMAL;
-        for (int i = 0; i <= rows && ok; i++)
-            if (dot(n1, A + (size_t)i * n1, x) - b[i] > feasibility) ok = 0;
-        decided[k] = ok && fabs(x[n]) >= doubt;
-        if (ok && !decided[k]) {
-            double yb, residual = farkas(rows + 1, n1, A, b, y, c, &yb);
-            decided[k] = residual <= 1e-4 && yb + 100.0 * residual <= thin;
-        }
+        decided[k] = ball_lp(rows, n1, A, b, x, y, 1.0, doubt, thin, radius + k) == 0;
         if (decided[k]) {
             memcpy(centre + (size_t)k * n, x, (size_t)n * sizeof(double));
-            radius[k] = x[n];
             done++;
         }
     }
@@ -733,7 +720,8 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
     }
     double radius = -INFINITY;
     out->lps++;
-    if (ball_lp(reps, n1, A, b, x, y, 1.0, pb->min_radius, &radius) != 0) return REGION_BALL;
+    if (ball_lp(reps, n1, A, b, x, y, 1.0, 1e3 * pb->min_radius, 0.5 * pb->min_radius, &radius) != 0)
+        return REGION_BALL;
     if (radius < 1e3 * pb->min_radius) return REGION_REJECTED;     /* proved below MIN_RADIUS / 2 */
     out->radius = radius;
     memcpy(out->center, x, (size_t)n * sizeof(double));
@@ -866,7 +854,7 @@ int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, co
         return 0;
     }
     memset(x, 0, (size_t)k * sizeof(double));
-    int status = ball_lp(rows, k1, A, b, x, y, cap, min_radius, radius);
+    int status = ball_lp(rows, k1, A, b, x, y, cap, 1e3 * min_radius, 0.5 * min_radius, radius);
     free(A);
     return status;
 }

@@ -52,7 +52,7 @@ class Kernel:
                                           _POINTER] + [_DOUBLE] * 5 + [_POINTER]
         self._balls = lib.balls
         self._balls.restype = _INT
-        self._balls.argtypes = [_INT, _INT] + [_POINTER] * 3 + [_INT] + [_POINTER] * 3 + [_DOUBLE] * 3 + \
+        self._balls.argtypes = [_INT, _INT] + [_POINTER] * 3 + [_INT] + [_POINTER] * 3 + [_DOUBLE] * 2 + \
             [_POINTER] * 3
         self.lib = lib
         for name, restype, argtypes in _EXPLORER_FUNCTIONS:
@@ -95,7 +95,7 @@ class Kernel:
             raise MemoryError("the kernel's exchange_pieces")
         return keep.tolist(), lps
 
-    def balls(self, G, h, span, Gc, hc, x0, feasibility, doubt, thin):
+    def balls(self, G, h, span, Gc, hc, x0, doubt, thin):
         """The largest balls in the polytopes {G[span[k, 0]:span[k, 1]] t <= h[...], Gc t <= hc}, radii
         capped at 1, from the feasible [t; r] of x0's rows (see ``balls`` in _lp.c): (centres, radii,
         decided), the first two valid where decided. Arrays contiguous, float64 and span intc."""
@@ -103,7 +103,7 @@ class Kernel:
         centres, radii = np.zeros((count, n)), np.full(count, np.nan)
         decided = np.zeros(count, dtype=np.uint8)
         if self._balls(count, n, span.ctypes.data, G.ctypes.data, h.ctypes.data, len(hc), Gc.ctypes.data,
-                       hc.ctypes.data, x0.ctypes.data, feasibility, doubt, thin, centres.ctypes.data, radii.ctypes.data,
+                       hc.ctypes.data, x0.ctypes.data, doubt, thin, centres.ctypes.data, radii.ctypes.data,
                        decided.ctypes.data) < 0:
             raise MemoryError("the kernel's balls")
         return centres, radii, decided.astype(bool)

@@ -101,9 +101,9 @@ class LPCounter:
         """The largest balls in the polytopes {G[a:b] t <= h[a:b], Gc t <= hc}, (a, b) the rows of ``span``
         (unit-norm rows), radii capped at 1, by the compiled kernel in one call, each LP from its row of
         T0 (a point of it) with the radius its least slack: (centres, radii, decided). A ball is decided
-        where the LP ends at an optimum within ``_DAQP_FEASIBILITY`` of every row and of radius at least
-        ``doubt`` in magnitude, or nearer 0 where its multipliers prove the radius at most ``thin``; the
-        caller solves the others (all of them without the kernel)."""
+        where the LP ends at an optimum within 1e-8 of every row (``_DAQP_FEASIBILITY``) and of radius at least
+        ``doubt``, or where its multipliers prove the radius at most ``thin`` (an empty polytope's negative
+        radius too); the caller solves the others (all of them without the kernel)."""
         count, n = T0.shape
         if KERNEL is None or not count:
             return np.zeros((count, n)), np.full(count, np.nan), np.zeros(count, dtype=bool)
@@ -112,7 +112,7 @@ class LPCounter:
         for k, (a, b) in enumerate(span):
             x0[k, n] = min(1.0, _min(h[a:b] - G[a:b] @ T0[k], initial=np.inf), _min(hc - Gc @ T0[k], initial=np.inf))
         centres, radii, decided = KERNEL.balls(G, h, np.ascontiguousarray(span, dtype=np.intc), Gc, hc, x0,
-                                               _DAQP_FEASIBILITY, doubt, thin)
+                                               doubt, thin)
         self.count += int(decided.sum())
         return centres, radii, decided
 
