@@ -45,13 +45,16 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
 6. Lattice leaves (partitions of more than ``_EXACT_PARTITION`` regions). A cell whose regions carry at
    most ``_LATTICE_LAWS`` laws is not split further: its parts are clipped to the cell, and each input is
    written in lattice form over those laws, u0_k = max_i min_{j in S_i} l_j,k with S_i the laws at least
-   region i's on its part (checked at the part's vertices). That holds because the law is continuous
-   (a strictly convex mpQP's optimiser is) and the cell's part of Theta_f is convex (Tarela and Martinez
-   1999; used under a truncated tree by Bayat, Johansen and Jalali 2012). The form is checked at every
-   vertex of every part and the cell is split as before where it fails (a part Qhull could not clip;
-   a discontinuous law). A leaf costs its laws' rows instead of a subtree: on POP mpQP1 and cart-pole
-   partitions of 331-1047 regions, 9-15x fewer nodes, 4-10x fewer table bytes and 2-2.6x less build
-   time for 8 laws per leaf, at about the same worst-case multiply-adds and the same inputs.
+   region i's on its part (checked at the part's vertices; Tarela and Martinez 1999, used under a
+   truncated tree by Bayat, Johansen and Jalali 2012). The form is the law where no term exceeds it on
+   any part, an LP over the part's vertices where no single law of the term decides it (``_lattice``);
+   that holds for a continuous law (a strictly convex mpQP's optimiser is) on regions of a fixed order
+   of the laws, and on critical regions mostly: the cell is split as before where it fails (a part
+   Qhull could not clip; a discontinuous law; 4 of 1,785 leaves of pop_mpqp1_012, where the form was
+   off by up to 6e-3 inside a part and exact at its vertices). A leaf costs its laws' rows instead of
+   a subtree: on POP mpQP1 and cart-pole partitions of 331-1047 regions, 9-15x fewer nodes, 4-10x fewer
+   table bytes and 2-2.6x less build time for 8 laws per leaf, at about the same worst-case
+   multiply-adds and the same inputs.
 
 Scale. The exact parts cost a Qhull call for every part a node's hyperplane cuts, and on large
 partitions most nodes cut many (cart-pole: 3 nodes per region at 99 regions, 18 at 331, 43 at 579; the
@@ -728,13 +731,20 @@ class _Builder:
 
     def _lattice(self, S, V, laws):
         """Per input, the terms (bit masks over ``laws``) of the lattice form of the law on a cell where
-        the regions S have the exact vertex sets V of their parts, or None if that form does not
-        reproduce each region's law at its vertices (a part Qhull failed to clip, or rounding).
+        the regions S have the exact vertex sets V of their parts, or None where that form is not the
+        law on every part (a part Qhull failed to clip, a discontinuous law, or regions too coarse).
 
-        The law is continuous and affine on each part, and the cell's part of Theta_f is convex, so it
-        equals max over regions i of min over the laws j >= law i on part i (Tarela and Martinez 1999,
-        "Region configurations for realizability of lattice piecewise-linear models", Math. Comput.
-        Modelling 30). A term whose set holds another's is never the larger one and is dropped."""
+        The form is max over regions i of min over S_i, the laws j >= law i on part i (Tarela and
+        Martinez 1999, "Region configurations for realizability of lattice piecewise-linear models",
+        Math. Comput. Modelling 30). On part k it is at least law k (the term of k), and at most law k
+        where every term i has a law below law k at each point of the part: the value of the matrix
+        game max over x in part k of min over j in S_i of (l_j - l_k)(x), x a convex combination of
+        the part's vertices, is at most 0. That holds for a continuous law on regions where the laws'
+        order is fixed (Xu, van den Boom, De Schutter and Wang 2016, "Irredundant lattice
+        representations of continuous piecewise affine functions", Automatica 70), not on every
+        partition's regions, nor does it follow from the form at the vertices (a min of affine laws is
+        concave): one law of S_i below law k at all of part k's vertices decides it, an LP the rest.
+        A term whose set holds another's is never the larger one and is dropped."""
         coeffs = self.laws_t[laws]                                   # (pieces, nu, n + 1)
         slack = _LATTICE_SLACK * max(1.0, float(np.max(np.abs(coeffs))))
         bits = 1 << np.arange(len(laws))
@@ -746,16 +756,27 @@ class _Builder:
         terms = []
         for k in range(coeffs.shape[1]):
             y = values[:, k]                                         # (vertices, pieces)
-            mine = y[np.arange(len(y)), own]
-            above = np.minimum.reduceat(y - mine[:, None], first, axis=0) >= -slack     # (regions, pieces)
+            d = y - y[np.arange(len(y)), own][:, None]               # l_j - l_k at part k's vertices
+            above = np.minimum.reduceat(d, first, axis=0) >= -slack  # (parts, pieces)
+            below = np.maximum.reduceat(d, first, axis=0) <= slack
             masks = {int(m) for m in above @ bits}
             masks = sorted(m for m in masks if not any(o != m and o & m == o for o in masks))
             member = (np.array(masks)[:, None] & bits) != 0          # (terms, pieces)
-            lattice = np.max(np.min(np.where(member, y[:, None, :], np.inf), axis=2), axis=1)
-            if np.max(np.abs(lattice - mine)) > 2 * slack:
-                return None
+            for i, q in np.argwhere(member.astype(int) @ below.T == 0):
+                if self._game_value(d[first[q]:first[q] + counts[q], member[i]]) > 2 * slack:
+                    return None
             terms.append(masks)
         return terms
+
+    def _game_value(self, d):
+        """max over lambda in the simplex of min_j (lambda' d)_j (the largest of min_j l_j - l_k over a
+        part, d their values at its vertices), by HiGHS: minimise -s, s <= lambda' d_j, lambda >= 0."""
+        v, m = d.shape
+        c = np.zeros(v + 1)
+        c[-1] = -1.0
+        A = np.block([[-d.T, np.ones((m, 1))], [-np.eye(v), np.zeros((v, 1))]])
+        x = self.lp.solve(c, A, np.zeros(m + v), np.append(np.ones(v), 0.0)[None], [1.0], exact=True)
+        return np.inf if x is None else x[-1]
 
     def _meeting_cell(self, S, W, rho, V, path):
         """The regions of S whose part in the node's cell (the box and the half-spaces on its path)

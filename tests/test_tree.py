@@ -383,6 +383,71 @@ def test_discontinuous_law_is_split_not_a_lattice():
     assert tree.u0([-0.5, 0.3])[0] == pytest.approx(-0.5) and tree.u0([0.5, 0.3])[0] == pytest.approx(1.0)
 
 
+def triangulated_partition(nodes, values):
+    """The Delaunay triangles of ``nodes`` (the corners of [-1, 1]^2 among them) as regions, with the
+    continuous scalar law z that interpolates ``values`` at the nodes, affine on each triangle."""
+    from scipy.spatial import Delaunay
+    nodes, values = np.asarray(nodes, float), np.asarray(values, float)
+    regions = []
+    for corners in Delaunay(nodes).simplices:
+        P = nodes[corners]
+        gain = np.linalg.solve(np.hstack([P, np.ones((3, 1))]), values[corners])
+        E, e = [], []
+        for k in range(3):                        # the edge facing corner k, outward
+            a, b = P[(k + 1) % 3], P[(k + 2) % 3]
+            normal = np.array([b[1] - a[1], a[0] - b[0]]) / np.linalg.norm(b - a)
+            normal *= np.sign(normal @ (a - P[k]))
+            E.append(normal), e.append(normal @ a)
+        sides = np.linalg.norm(P[[1, 2, 0]] - P[[2, 0, 1]], axis=1)
+        area = 0.5 * abs(np.linalg.det(np.hstack([P, np.ones((3, 1))])))
+        regions.append(Region(E=np.array(E), e=np.array(e), K=gain[None, :2], k=gain[2:], active=(),
+                              neighbours=((),) * 3, center=sides @ P / sides.sum(), radius=2 * area / sides.sum()))
+    box = SimpleNamespace(lb=-np.ones(2), ub=np.ones(2))
+    return Partition(box, regions, (np.vstack([np.eye(2), -np.eye(2)]), np.ones(4)))
+
+
+def critical_region_lattice(partition, theta):
+    """max_i min_{j in S_i} of the regions' laws at theta, S_i the regions whose law is at least region
+    i's at i's vertices: the lattice form over critical regions, unchecked."""
+    from empc.mpqp.polytope import vertices as region_vertices
+    laws = [(r.K[0], r.k[0]) for r in partition]
+    terms = []
+    for r in partition:
+        V = region_vertices(LPCounter(), r.E, r.e, r.center)
+        terms.append([j for j, (K, k) in enumerate(laws) if np.all(V @ K + k >= V @ r.K[0] + r.k[0] - 1e-12)])
+    return max(min(laws[j][0] @ theta + laws[j][1] for j in term) for term in terms)
+
+
+def test_lattice_leaf_is_the_law_inside_its_parts_not_only_at_their_vertices():
+    # six triangles of a continuous law: the lattice form over them (each term the laws above its own
+    # triangle's) is the law at every triangle's vertices but 2.9 above it at (-0.99, -0.606), inside a
+    # triangle, where its term of two laws (a concave min) peaks; the tree must split that cell
+    nodes = [[-1, -1], [1, -1], [-1, 1], [1, 1], [0.5, -0.75], [0.5, -0.25]]
+    partition = triangulated_partition(nodes, [-1, 0, 2, -2, 2, 0])
+    bad = np.array([-0.99, -0.606])
+    exact = partition[partition.locate(bad)].law(bad)[0]
+    assert critical_region_lattice(partition, bad) > exact + 2.5
+    for theta in np.array(nodes, float):
+        assert critical_region_lattice(partition, theta) == pytest.approx(partition[partition.locate(theta)].law(theta)[0])
+    tree = build_tree(partition, [[1.0]], np.zeros((1, 2)), [-np.inf], [np.inf], lattice_laws=8)
+    assert tree.n_nodes >= 1
+    for theta in np.vstack([bad, np.random.default_rng(5).uniform(-1, 1, (2000, 2))]):
+        assert tree.u0(theta)[0] == pytest.approx(partition[partition.locate(theta)].law(theta)[0], abs=1e-9)
+
+
+def test_lattice_leaves_of_random_continuous_laws_are_the_law():
+    # 250 random triangulations of the square (its corners and 1-3 nodes inside) with random node
+    # values: in 7 the lattice form over the triangles is off inside a triangle; in one of these
+    # (seed 205) it is still the law at every triangle's vertices, so only the check inside finds it
+    for seed in range(250):
+        rng = np.random.default_rng(seed)
+        nodes = np.vstack([[[-1, -1], [1, -1], [-1, 1], [1, 1]], rng.uniform(-0.9, 0.9, (rng.integers(1, 4), 2))])
+        partition = triangulated_partition(nodes, rng.standard_normal(len(nodes)))
+        tree = build_tree(partition, [[1.0]], np.zeros((1, 2)), [-np.inf], [np.inf], lattice_laws=8)
+        for theta in rng.uniform(-1, 1, (200, 2)):
+            assert tree.u0(theta)[0] == pytest.approx(partition[partition.locate(theta)].law(theta)[0], abs=1e-9), seed
+
+
 def test_no_lattice_leaf_holds_a_part_qhull_failed_to_clip(built, monkeypatch):
     # a part whose vertices stay a superset (Qhull fails when clipping it) may not take a lattice form,
     # whose terms need the part's own vertices: with every clip failing, the tree splits those cells
