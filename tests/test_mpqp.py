@@ -12,6 +12,7 @@ from scipy.optimize import linprog
 from threadpoolctl import threadpool_info
 
 from empc import MPQP, MPQPError, solve_mpqp, solve_qp
+from empc import tolerances as tol
 from empc.blas import one_blas_thread
 from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import polytope, solver
@@ -330,8 +331,9 @@ def test_compiled_region_is_the_python_region(case):
     same facets with the same tags, multipliers, law and Chebyshev radius, a ball inside the region and
     not smaller than HiGHS's (to 1e-9; HiGHS's own optimum falls short by up to 4e-8 here, within its
     tolerances; the kernel LP's fell short by 2e-8, its point drifting off its working rows where c
-    nearly lies in their span, before the step direction was projected twice there); the C leaves some
-    balls and rows to the Python (pop_mpqp1_021: 8 and 1 of 679 regions), exercised here too."""
+    nearly lies in their span, before the step direction was projected twice there); a sliver's ball
+    (radius 1e-8 .. 1e-6) decided by the kernel where its point holds its rows to 1e-3 of the radius
+    (pop_mpqp1_021's of 1.6e-7); the C leaves some balls and rows to the Python, exercised here too."""
     enumerator = solver._Enumerator(REGION_CASES[case], 100_000, None)
     assert enumerator.kernel is not None
     enumerator.run()
@@ -360,7 +362,10 @@ def test_compiled_region_is_the_python_region(case):
         assert compiled.radius == pytest.approx(python.radius, abs=1e-9)
         assert compiled.radius >= chebyshev_radius(compiled.G, compiled.g) - 1e-9     # not short of HiGHS's
         assert np.max(compiled.G @ compiled.center - compiled.g) <= -compiled.radius + 1e-12
+        if compiled.radius < 1e3 * tol.MIN_RADIUS and enumerator.kernel(key) != solver.REGION_BALL:
+            outcomes["sliver by the kernel"] += 1
     assert outcomes["_Candidate"] > len(enumerator.regions) and outcomes["NoneType"] > 0
+    assert (outcomes["sliver by the kernel"] > 0) == (case == "pop_mpqp1_021")     # radius 1.6e-7
     assert (outcomes["int"] > 0) == (case == "zero multiplier")
 
 

@@ -90,6 +90,49 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n, kernel):
         assert np.all(Gp @ centre <= gp + 1e-9)
 
 
+@pytest.mark.parametrize("n", [2, 4, 7])
+def test_sliver_balls_match_highs_without_it(n, kernel):
+    """The enumeration's slivers: slabs of half-width 5e-9 .. 8e-7 through random polytopes. The Chebyshev
+    radius is HiGHS's to 1e-3 of it and the ball lies inside; from 10 MIN_RADIUS (1e-8) up the fast LP's
+    point and multipliers fix it to 1e-3 and HiGHS does not run (with the kernel; DAQP's, from Python
+    without it, are not that accurate and go to HiGHS as before), below it HiGHS decides."""
+    rng = np.random.default_rng(30 + n)
+    lp = LPCounter()
+    fast = 0
+    for trial in range(40):
+        w = [5e-9, 2e-8, 1e-7, 4e-7, 8e-7][trial % 5]
+        G, g, x0 = polytope(rng, 3 * n, n)
+        a = unit_rows(rng, 1, n)
+        G, g = np.vstack([G, a, -a]), np.concatenate([g, [a[0] @ x0 + w, -a[0] @ x0 + w]])
+        before = lp.exact
+        centre, radius = chebyshev(lp, G, g)
+        expected = -linprog(-np.eye(1, n + 1, n).ravel(), A_ub=np.column_stack([G, np.ones(len(g))]), b_ub=g,
+                            bounds=[(None, None)] * n + [(None, 1.0)], method="highs").fun
+        assert expected == pytest.approx(w, rel=1e-6)
+        assert radius == pytest.approx(expected, rel=1e-3)
+        assert np.max(G @ centre - g) <= -radius * (1 - 1e-3)
+        if w >= 1e-8:
+            fast += lp.exact == before
+        else:
+            assert lp.exact == before + 1
+    if kernel == "kernel":
+        assert fast == 32
+
+
+def test_a_sliver_point_off_its_rows_or_unbounded_by_its_multipliers_is_left_to_highs():
+    # the ball LP of the slab |x_1| <= 1e-7 in the box, at its optimum (0, 0; 1e-7) with the slab's two
+    # multipliers 1/2: fixed; the point moved off a row by 2e-3 r, or multipliers that bound the radius
+    # only by 1.01 r, are not
+    A = np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, -1.0, 1.0], [0.0, 0.0, 1.0]])
+    r = 1e-7
+    b = np.array([r, r, 1.0, 1.0, 1.0])
+    weights, top, y, lam = np.ones(4), A[-1], np.array([0.0, 0.0, r]), np.array([0.5, 0.5, 0.0, 0.0, 0.0])
+    assert polytope_module._sliver(A, b, weights, top, y, lam)
+    assert not polytope_module._sliver(A, b, weights, top, y + [2e-3 * r, 0.0, 0.0], lam)
+    assert not polytope_module._sliver(A, b * [1.02, 1.0, 1.0, 1.0, 1.0], weights, top, y, lam)
+    assert not polytope_module._sliver(A, b / 20, weights, top, y / 20, lam)       # below 10 MIN_RADIUS
+
+
 def test_unique_rows_is_numpys_unique():
     """unique_rows (the vertex sets' de-duplication) returns np.unique(V, axis=0): the same rows in the
     same order, with repeated rows, coarse values that tie in leading columns, and signed zeros."""

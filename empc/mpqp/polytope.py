@@ -269,9 +269,11 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
 
     Rows of G are unit-norm. In a hyperplane (one row E) the LP is posed on its coordinates,
     x = x0 + N w with N an orthonormal basis of the hyperplane, so a row weighs the norm of its
-    normal projected onto it and the LP has inequality rows only. A radius is taken from DAQP when a
-    checked point proves it at least 1e3 MIN_RADIUS, or when DAQP's multipliers prove it below
-    MIN_RADIUS / 2 (:func:`_proves_bound`); HiGHS decides the rest. Returns (None, -inf) when empty.
+    normal projected onto it and the LP has inequality rows only. A radius is taken from the kernel
+    or DAQP when a checked point proves it at least 1e3 MIN_RADIUS, when the point and multipliers
+    fix a sliver's (at least 10 MIN_RADIUS) to 1e-3 (:func:`_sliver`), or when the multipliers prove
+    it below MIN_RADIUS / 2 (:func:`_proves_bound`); HiGHS decides the rest. Returns (None, -inf) when
+    empty.
     """
     x0, N = None, None
     if E is not None:
@@ -295,13 +297,28 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
         start = np.zeros(k + 1)                   # feasible: w = 0 and r the least weighted slack
         start[k] = min(radius_cap, _min(g / weights))
         y, lam = lp.solve(-top, A, b, duals=True, start=start)
-        if y is None or (y[k] < 1e3 * tol.MIN_RADIUS
+        if y is None or (y[k] < 1e3 * tol.MIN_RADIUS and not _sliver(A, b, weights, top, y, lam)
                          and not _proves_bound(A, b, top, lam, 0.5 * tol.MIN_RADIUS)):
             y = lp.solve(-top, A, b, exact=True)         # near the threshold: decide accurately
         if y is None:
             return None, -np.inf
         w, radius = y[:k], float(y[k])
     return (w if N is None else x0 + N @ w), radius
+
+
+def _sliver(A, b, weights, a, y, lam):
+    """Whether the ball LP's point y and multipliers lam fix a small radius r = y[-1] >= 10 MIN_RADIUS
+    to 1e-3 r: its rows hold to 1e-3 r (in the row's weight, as the ball's radius) and the multipliers
+    bound the optimum a'x by (1 + 1e-3) r (Farkas, as _proves_bound's first test). The enumeration's
+    slivers (radii 1e-8 .. 1e-6) are then decided without HiGHS."""
+    r = y[-1]
+    if r < 10 * tol.MIN_RADIUS:
+        return False
+    slack = A @ y - b
+    if _max(slack[:-1] / weights) > 1e-3 * r or slack[-1] > 1e-3 * r:
+        return False
+    mu = np.maximum(lam, 0.0)
+    return mu @ b + 100.0 * _sum(np.abs(A.T @ mu - a)) <= (1 + 1e-3) * r
 
 
 def hyperplane_basis(a, offset):
