@@ -12,6 +12,7 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import cKDTree
 
+from empc import tolerances as tol
 from empc.mpqp import polytope as polytope_module
 from empc.mpqp.kernel import KERNEL
 from empc.mpqp.polytope import (LPCounter, _close_pairs, _implied_in_box, chebyshev, hyperplane_basis,
@@ -92,31 +93,38 @@ def test_chebyshev_in_a_hyperplane_matches_highs(n, kernel):
 
 @pytest.mark.parametrize("n", [2, 4, 7])
 def test_sliver_balls_match_highs_without_it(n, kernel):
-    """The enumeration's slivers: slabs of half-width 5e-9 .. 8e-7 through random polytopes. The Chebyshev
-    radius is HiGHS's to 1e-3 of it and the ball lies inside; from 10 MIN_RADIUS (1e-8) up the fast LP's
-    point and multipliers fix it to 1e-3 and HiGHS does not run (with the kernel; DAQP's, from Python
-    without it, are not that accurate and go to HiGHS as before), below it HiGHS decides."""
+    """The enumeration's slivers: slabs of half-width 1e-9 .. 8e-7 through random polytopes. The Chebyshev
+    radius is HiGHS's to 1e-3 of it and the ball lies inside; from 2 MIN_RADIUS up the fast LP's point and
+    multipliers fix it to 1e-3 and HiGHS does not run (with the kernel; DAQP's, from Python without it,
+    are not that accurate and go to HiGHS as before), below it HiGHS decides, unless the caller compares
+    with a coarser threshold (a facet piece with COVERAGE = 1e-7) that the multipliers prove it below."""
     rng = np.random.default_rng(30 + n)
     lp = LPCounter()
     fast = 0
     for trial in range(40):
-        w = [5e-9, 2e-8, 1e-7, 4e-7, 8e-7][trial % 5]
+        w = [1e-9, 5e-9, 2e-8, 1e-7, 8e-7][trial % 5]
         G, g, x0 = polytope(rng, 3 * n, n)
         a = unit_rows(rng, 1, n)
         G, g = np.vstack([G, a, -a]), np.concatenate([g, [a[0] @ x0 + w, -a[0] @ x0 + w]])
-        before = lp.exact
-        centre, radius = chebyshev(lp, G, g)
         expected = -linprog(-np.eye(1, n + 1, n).ravel(), A_ub=np.column_stack([G, np.ones(len(g))]), b_ub=g,
                             bounds=[(None, None)] * n + [(None, 1.0)], method="highs").fun
         assert expected == pytest.approx(w, rel=1e-6)
-        assert radius == pytest.approx(expected, rel=1e-3)
-        assert np.max(G @ centre - g) <= -radius * (1 - 1e-3)
-        if w >= 1e-8:
-            fast += lp.exact == before
-        else:
-            assert lp.exact == before + 1
+        for threshold in (tol.MIN_RADIUS, tol.COVERAGE):
+            before = lp.exact
+            centre, radius = chebyshev(lp, G, g, threshold=threshold)
+            if expected < threshold / 4:               # the caller needs only the side of it
+                assert radius < threshold / 2 and np.max(G @ centre - g) <= 1e-9
+            else:
+                assert radius == pytest.approx(expected, rel=1e-3)
+                assert np.max(G @ centre - g) <= -radius * (1 - 1e-3)
+            if w >= 2 * tol.MIN_RADIUS:
+                fast += lp.exact == before
+            elif threshold == tol.MIN_RADIUS:
+                assert lp.exact == before + 1
+            elif kernel == "kernel":
+                assert lp.exact == before
     if kernel == "kernel":
-        assert fast == 32
+        assert fast == 64
 
 
 def test_a_sliver_point_off_its_rows_or_unbounded_by_its_multipliers_is_left_to_highs():
@@ -130,7 +138,7 @@ def test_a_sliver_point_off_its_rows_or_unbounded_by_its_multipliers_is_left_to_
     assert polytope_module._sliver(A, b, weights, top, y, lam)
     assert not polytope_module._sliver(A, b, weights, top, y + [2e-3 * r, 0.0, 0.0], lam)
     assert not polytope_module._sliver(A, b * [1.02, 1.0, 1.0, 1.0, 1.0], weights, top, y, lam)
-    assert not polytope_module._sliver(A, b / 20, weights, top, y / 20, lam)       # below 10 MIN_RADIUS
+    assert not polytope_module._sliver(A, b / 100, weights, top, y / 100, lam)     # below 2 MIN_RADIUS
 
 
 def test_unique_rows_is_numpys_unique():

@@ -719,13 +719,14 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         x[n] = fmin(x[n], g[r] / w);
     }
     double radius = -INFINITY;
-    const double thin = 10.0 * pb->min_radius, sure = 1e3 * pb->min_radius;
+    const double thin = 2.0 * pb->min_radius, sure = 1e3 * pb->min_radius;
     out->lps++;
     if (ball_lp(reps, n1, A, b, x, y, 1.0, thin, 0.5 * pb->min_radius, &radius) != 0)
         return REGION_BALL;
     if (radius < thin) return REGION_REJECTED;     /* proved below MIN_RADIUS / 2 */
-    /* a sliver (radius 10 .. 1e3 MIN_RADIUS) is decided here when the LP's point, an exact vertex, holds
-     * every row to 1e-3 of its radius (HiGHS decided them before: 25,000 of pop_mpqp1_002's 321,025) */
+    /* a sliver (radius 2 .. 1e3 MIN_RADIUS) is decided here when the LP's point, an exact vertex, holds
+     * every row to 1e-3 of its radius (HiGHS, to its 1e-9, decided them before: 26,000 of pop_mpqp1_002's
+     * 321,025) */
     for (int r = 0; r < reps && radius < sure; r++)
         if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-3 * radius) return REGION_BALL;
     out->radius = radius;

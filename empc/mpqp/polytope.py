@@ -264,16 +264,16 @@ def _close_pairs(G, close):
     return np.column_stack([i[near], j[near]])
 
 
-def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
+def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0, threshold=tol.MIN_RADIUS):
     """Centre and radius of the largest ball in {G x <= g} (inside the hyperplane E x = e if given).
 
     Rows of G are unit-norm. In a hyperplane (one row E) the LP is posed on its coordinates,
     x = x0 + N w with N an orthonormal basis of the hyperplane, so a row weighs the norm of its
     normal projected onto it and the LP has inequality rows only. A radius is taken from the kernel
     or DAQP when a checked point proves it at least 1e3 MIN_RADIUS, when the point and multipliers
-    fix a sliver's (at least 10 MIN_RADIUS) to 1e-3 (:func:`_sliver`), or when the multipliers prove
-    it below MIN_RADIUS / 2 (:func:`_proves_bound`); HiGHS decides the rest. Returns (None, -inf) when
-    empty.
+    fix a sliver's (at least 2 MIN_RADIUS) to 1e-3 (:func:`_sliver`), or when the multipliers prove
+    it below ``threshold`` / 2 (:func:`_proves_bound`; ``threshold``, the radius the caller compares
+    with, MIN_RADIUS unless a coarser one); HiGHS decides the rest. Returns (None, -inf) when empty.
     """
     x0, N = None, None
     if E is not None:
@@ -298,7 +298,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
         start[k] = min(radius_cap, _min(g / weights))
         y, lam = lp.solve(-top, A, b, duals=True, start=start)
         if y is None or (y[k] < 1e3 * tol.MIN_RADIUS and not _sliver(A, b, weights, top, y, lam)
-                         and not _proves_bound(A, b, top, lam, 0.5 * tol.MIN_RADIUS)):
+                         and not _proves_bound(A, b, top, lam, 0.5 * threshold)):
             y = lp.solve(-top, A, b, exact=True)         # near the threshold: decide accurately
         if y is None:
             return None, -np.inf
@@ -307,12 +307,12 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0):
 
 
 def _sliver(A, b, weights, a, y, lam):
-    """Whether the ball LP's point y and multipliers lam fix a small radius r = y[-1] >= 10 MIN_RADIUS
+    """Whether the ball LP's point y and multipliers lam fix a small radius r = y[-1] >= 2 MIN_RADIUS
     to 1e-3 r: its rows hold to 1e-3 r (in the row's weight, as the ball's radius) and the multipliers
     bound the optimum a'x by (1 + 1e-3) r (Farkas, as _proves_bound's first test). The enumeration's
-    slivers (radii 1e-8 .. 1e-6) are then decided without HiGHS."""
+    slivers (radii 2e-9 .. 1e-6) are then decided without HiGHS, whose tolerances are 1e-9."""
     r = y[-1]
-    if r < 10 * tol.MIN_RADIUS:
+    if r < 2 * tol.MIN_RADIUS:
         return False
     slack = A @ y - b
     if _max(slack[:-1] / weights) > 1e-3 * r or slack[-1] > 1e-3 * r:

@@ -24,7 +24,9 @@ support with nonnegative multipliers), and the piece minus the region found is c
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import itertools
 import sys
 import time
@@ -507,7 +509,7 @@ class _Enumerator:
         self.fallbacks += 1
         while pieces:
             A, b = piece = pieces.pop()
-            w, radius = chebyshev(self.lp, A, b)
+            w, radius = chebyshev(self.lp, A, b, threshold=tol.COVERAGE)
             if w is None or radius < tol.COVERAGE:
                 continue
             center = x0 + N @ w
@@ -791,13 +793,27 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
     """
     if progress is True:
         progress = _print_progress
-    with one_blas_thread():
+    with one_blas_thread(), _without_cyclic_gc():
         compiled = COMPILED_EXPLORATION and _kernel_fits(problem)
         enumerator = (_CompiledEnumerator if compiled else _Enumerator)(problem, max_regions, progress)
         try:
             return enumerator.partition(enumerator.run())
         finally:
             enumerator.close()
+
+
+@contextlib.contextmanager
+def _without_cyclic_gc():
+    """Python's cyclic garbage collector paused: the enumeration makes no reference cycles, but its
+    millions of tuples and arrays (the regions' neighbours, the callbacks' candidates) made each full
+    collection walk them all (pop_mpqp1_088's partition: 0.80 -> 0.54 s)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _print_progress(info):
