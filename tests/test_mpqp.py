@@ -371,7 +371,7 @@ def test_compiled_region_is_the_python_region(case):
 
 EXPLORATION_CASES = {name: REGION_CASES[name] for name in
                      ("n=7", "partly feasible", "duplicated rows", "three through a point", "zero multiplier")}
-EXPLORATION_CASES["pop_mpqp1_070"] = pop_problem(69)
+EXPLORATION_CASES["pop_mpqp1_017"] = pop_problem(16)
 CALLBACKS = ("_finish", "_cover", "_width")
 
 
@@ -379,8 +379,9 @@ CALLBACKS = ("_finish", "_cover", "_width")
 def test_compiled_exploration_is_the_python_one(case, monkeypatch):
     """The exploration in C (_explore.c) and the enumerator's Python loop, both with the kernel's
     regions: the same regions in the same order, bitwise the same facets, laws, balls and neighbours,
-    the same feasible set, LPs and QPs. pop_mpqp1_070 (6 parameters, 703 regions) takes each callback
-    to the Python: regions the kernel leaves, facets covered point-wise, exchange pieces it leaves."""
+    the same feasible set, LPs and QPs. pop_mpqp1_017 (6 parameters, 4,142 regions) takes each callback
+    to the Python: regions the kernel leaves, facets covered point-wise, exchange pieces it leaves
+    (pop_mpqp1_070's 703 regions did until the kernel decided slivers' balls)."""
     calls = collections.Counter()
     for name in CALLBACKS:
         def counted(self, *args, _call=getattr(solver._CompiledEnumerator, name), _name=name):
@@ -399,7 +400,7 @@ def test_compiled_exploration_is_the_python_one(case, monkeypatch):
         assert np.array_equal(a, b)
     assert {k: v for k, v in compiled.stats.items() if k != "time"} == \
         {k: v for k, v in python.stats.items() if k != "time"}
-    if case == "pop_mpqp1_070":
+    if case == "pop_mpqp1_017":
         assert all(calls[name] > 0 for name in CALLBACKS), calls
     assert_matches_online(compiled)
 
@@ -409,7 +410,7 @@ def test_compiled_exploration_raises_what_stops_it(monkeypatch):
     callback stops it and is raised from solve_mpqp (the C's state is dropped with it), also one raised
     before the callback's own handler (ctypes then hands the C a void value and the exception to
     sys.unraisablehook)."""
-    problem = pop_problem(69)
+    problem = pop_problem(16)
     with pytest.raises(BudgetError, match="max_regions = 100"):
         solve_mpqp(problem, max_regions=100)
 
@@ -423,7 +424,7 @@ def test_compiled_exploration_raises_what_stops_it(monkeypatch):
                 patch.setattr(Explorer, "_guard", lambda self, call: call)
             with pytest.raises(RuntimeError, match="a callback's error"):
                 solve_mpqp(problem)
-    assert len(solve_mpqp(problem)) == 703
+    assert len(solve_mpqp(problem)) == 4142
 
 
 def test_compiled_ratio_test_is_the_python_one():

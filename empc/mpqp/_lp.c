@@ -275,6 +275,20 @@ static int ball_lp(int rows, int n1, double *A, double *b, double *x, double *y,
     return residual <= 1e-4 && yb + 100.0 * residual <= thin ? 0 : 2;
 }
 
+/* ball_lp for the enumerator's regions and facet pieces: decided at a radius of at least 1e3 min_radius,
+ * proved below min_radius / 2, or a sliver's of 2 .. 1e3 min_radius whose point, an exact vertex, holds
+ * every row to 1e-3 of it (in the row's weight, the last column); HiGHS, to its 1e-9, decided those
+ * before (26,000 of pop_mpqp1_002's 321,025 regions). */
+static int sliver_ball(int rows, int n1, double *A, double *b, double *x, double *y, double cap, double min_radius,
+                       double *radius)
+{
+    int status = ball_lp(rows, n1, A, b, x, y, cap, 2.0 * min_radius, 0.5 * min_radius, radius);
+    if (status != 0 || *radius < 2.0 * min_radius || *radius >= 1e3 * min_radius) return status;
+    for (int r = 0; r < rows; r++)
+        if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-3 * *radius * A[(size_t)r * n1 + n1 - 1]) return 2;
+    return 0;
+}
+
 /* The largest balls in count polytopes {G t <= h} (unit-norm rows, radii capped at 1): polytope k is rows
  * span[2k] .. span[2k + 1] - 1 of G (n columns) and h, and the mc rows of (Gc, hc) common to all. These are
  * the tree's balls of regions' parts in a cell (empc/tree.py), one call per node instead of one LP through
@@ -719,16 +733,9 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
         x[n] = fmin(x[n], g[r] / w);
     }
     double radius = -INFINITY;
-    const double thin = 2.0 * pb->min_radius, sure = 1e3 * pb->min_radius;
     out->lps++;
-    if (ball_lp(reps, n1, A, b, x, y, 1.0, thin, 0.5 * pb->min_radius, &radius) != 0)
-        return REGION_BALL;
-    if (radius < thin) return REGION_REJECTED;     /* proved below MIN_RADIUS / 2 */
-    /* a sliver (radius 2 .. 1e3 MIN_RADIUS) is decided here when the LP's point, an exact vertex, holds
-     * every row to 1e-3 of its radius (HiGHS, to its 1e-9, decided them before: 26,000 of pop_mpqp1_002's
-     * 321,025) */
-    for (int r = 0; r < reps && radius < sure; r++)
-        if (dot(n1, A + (size_t)r * n1, x) - b[r] > 1e-3 * radius) return REGION_BALL;
+    if (sliver_ball(reps, n1, A, b, x, y, 1.0, pb->min_radius, &radius) != 0) return REGION_BALL;
+    if (radius < pb->min_radius) return REGION_REJECTED;     /* proved below MIN_RADIUS / 2 */
     out->radius = radius;
     memcpy(out->center, x, (size_t)n * sizeof(double));
     /* minimal form: rays from the centre along each normal; the first row a ray meets alone is a facet */
@@ -820,9 +827,9 @@ int critical_region(const Problem *pb, const int *key, int k, Region *out)
 /* The radius of the largest ball in {G_i x <= g_i, i != f; E x <= e} within the hyperplane G_f x = g_f
  * (empc.mpqp.polytope.chebyshev with a hyperplane, capped at cap), for the enumerator's ratio test:
  * on the coordinates w of x = x0 + N w (N the Householder basis of the hyperplane) each row weighs the
- * norm of its normal there, and rows parallel to it are constant. Returns 0 with *radius decided (at
- * least 1e3 min_radius, or proved below min_radius / 2 by the multipliers), 1 when the set is empty,
- * 2 when not decided here (the caller solves it). Rows of G and E have unit norm. */
+ * norm of its normal there, and rows parallel to it are constant. Returns 0 with *radius decided
+ * (sliver_ball), 1 when the set is empty, 2 when not decided here (the caller solves it). Rows of G and E
+ * have unit norm. */
 int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, const double *E, const double *e,
                double cap, double zero_row, double feasibility, double min_radius, double *radius)
 {
@@ -860,7 +867,7 @@ int facet_ball(int m, int n, const double *G, const double *g, int f, int m2, co
         return 0;
     }
     memset(x, 0, (size_t)k * sizeof(double));
-    int status = ball_lp(rows, k1, A, b, x, y, cap, 1e3 * min_radius, 0.5 * min_radius, radius);
+    int status = sliver_ball(rows, k1, A, b, x, y, cap, min_radius, radius);
     free(A);
     return status;
 }

@@ -738,8 +738,10 @@ def piece_minus(lp: LPCounter, A, b, C, c):
     w, radius = chebyshev(lp, rows[reps], offsets[reps])
     if w is None or radius < tol.MIN_RADIUS:
         return [(A, b)]
-    cuts = [reps[k] - len(b) for k in minimal_form(lp, rows[reps], offsets[reps], w).tolist()
-            if all(r >= len(b) for r in groups[k][1])]
+    ours = [all(r >= len(b) for r in grp[1]) for grp in groups]      # C's rows alone on their hyperplane
+    # only those are decided: A's rows, facets or not, bound the set as they are
+    cuts = [reps[k] - len(b) for k in minimal_form(lp, rows[reps], offsets[reps], w, facets=np.logical_not(ours)).tolist()
+            if ours[k]]
     return [(np.vstack([A, C[cuts[:i]], -C[q:q + 1]]), np.concatenate([b, c[cuts[:i]], -c[q:q + 1]]))
             for i, q in enumerate(cuts)]
 
