@@ -46,12 +46,13 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    most ``_LATTICE_LAWS`` laws is not split further: its parts are clipped to the cell, and each input is
    written in lattice form over those laws, u0_k = max_i min_{j in S_i} l_j,k with S_i the laws at least
    region i's on its part (checked at the part's vertices; Tarela and Martinez 1999, used under a
-   truncated tree by Bayat, Johansen and Jalali 2012). The form is the law where no term exceeds it on
-   any part, an LP over the part's vertices where no single law of the term decides it (``_lattice``);
-   that holds for a continuous law (a strictly convex mpQP's optimiser is) on regions of a fixed order
-   of the laws, and on critical regions mostly: the cell is split as before where it fails (a part
-   Qhull could not clip; a discontinuous law; 4 of 1,785 leaves of pop_mpqp1_012, where the form was
-   off by up to 6e-3 inside a part and exact at its vertices). A leaf costs its laws' rows instead of
+   truncated tree by Bayat, Johansen and Jalali 2012). The form is the law wherever no term exceeds the
+   law on any part, which ``_lattice`` checks (an LP over the part's vertices where no single law of
+   the term decides it). For a continuous law (a strictly convex mpQP's optimiser is) that holds on
+   regions where the laws' order is fixed, and on critical regions mostly; the cell is split as before
+   where it fails (a part Qhull could not clip; a discontinuous law; 4 of 1,785 leaves of
+   pop_mpqp1_012, whose form was off by up to 6e-3 inside a part and exact at its vertices, before the
+   check looked inside the parts). A leaf costs its laws' rows instead of
    a subtree: on POP mpQP1 and cart-pole partitions of 331-1047 regions, 9-15x fewer nodes, 4-10x fewer
    table bytes and 2-2.6x less build time for 8 laws per leaf, at about the same worst-case
    multiply-adds and the same inputs.

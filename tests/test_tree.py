@@ -406,6 +406,11 @@ def triangulated_partition(nodes, values):
     return Partition(box, regions, (np.vstack([np.eye(2), -np.eye(2)]), np.ones(4)))
 
 
+def law_at(partition, theta):
+    """The scalar law of the region of ``partition`` that holds theta."""
+    return partition[partition.locate(theta)].law(theta)[0]
+
+
 def critical_region_lattice(partition, theta):
     """max_i min_{j in S_i} of the regions' laws at theta, S_i the regions whose law is at least region
     i's at i's vertices: the lattice form over critical regions, unchecked."""
@@ -425,14 +430,13 @@ def test_lattice_leaf_is_the_law_inside_its_parts_not_only_at_their_vertices():
     nodes = [[-1, -1], [1, -1], [-1, 1], [1, 1], [0.5, -0.75], [0.5, -0.25]]
     partition = triangulated_partition(nodes, [-1, 0, 2, -2, 2, 0])
     bad = np.array([-0.99, -0.606])
-    exact = partition[partition.locate(bad)].law(bad)[0]
-    assert critical_region_lattice(partition, bad) > exact + 2.5
+    assert critical_region_lattice(partition, bad) > law_at(partition, bad) + 2.5
     for theta in np.array(nodes, float):
-        assert critical_region_lattice(partition, theta) == pytest.approx(partition[partition.locate(theta)].law(theta)[0])
+        assert critical_region_lattice(partition, theta) == pytest.approx(law_at(partition, theta))
     tree = build_tree(partition, [[1.0]], np.zeros((1, 2)), [-np.inf], [np.inf], lattice_laws=8)
     assert tree.n_nodes >= 1
     for theta in np.vstack([bad, np.random.default_rng(5).uniform(-1, 1, (2000, 2))]):
-        assert tree.u0(theta)[0] == pytest.approx(partition[partition.locate(theta)].law(theta)[0], abs=1e-9)
+        assert tree.u0(theta)[0] == pytest.approx(law_at(partition, theta), abs=1e-9)
 
 
 def test_lattice_leaves_of_random_continuous_laws_are_the_law():
@@ -445,7 +449,7 @@ def test_lattice_leaves_of_random_continuous_laws_are_the_law():
         partition = triangulated_partition(nodes, rng.standard_normal(len(nodes)))
         tree = build_tree(partition, [[1.0]], np.zeros((1, 2)), [-np.inf], [np.inf], lattice_laws=8)
         for theta in rng.uniform(-1, 1, (200, 2)):
-            assert tree.u0(theta)[0] == pytest.approx(partition[partition.locate(theta)].law(theta)[0], abs=1e-9), seed
+            assert tree.u0(theta)[0] == pytest.approx(law_at(partition, theta), abs=1e-9), seed
 
 
 def test_no_lattice_leaf_holds_a_part_qhull_failed_to_clip(built, monkeypatch):

@@ -738,10 +738,10 @@ def piece_minus(lp: LPCounter, A, b, C, c):
     w, radius = chebyshev(lp, rows[reps], offsets[reps])
     if w is None or radius < tol.MIN_RADIUS:
         return [(A, b)]
-    ours = [all(r >= len(b) for r in grp[1]) for grp in groups]      # C's rows alone on their hyperplane
-    # only those are decided: A's rows, facets or not, bound the set as they are
-    cuts = [reps[k] - len(b) for k in minimal_form(lp, rows[reps], offsets[reps], w, facets=np.logical_not(ours)).tolist()
-            if ours[k]]
+    # only C's rows (alone on their hyperplane) are decided: A's, facets or not, bound the set as they are
+    ours = [all(r >= len(b) for r in grp[1]) for grp in groups]
+    facets = minimal_form(lp, rows[reps], offsets[reps], w, facets=np.logical_not(ours))
+    cuts = [reps[k] - len(b) for k in facets.tolist() if ours[k]]
     return [(np.vstack([A, C[cuts[:i]], -C[q:q + 1]]), np.concatenate([b, c[cuts[:i]], -c[q:q + 1]]))
             for i, q in enumerate(cuts)]
 
@@ -806,9 +806,10 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
 
 @contextlib.contextmanager
 def _without_cyclic_gc():
-    """Python's cyclic garbage collector paused: the enumeration makes no reference cycles, but its
-    millions of tuples and arrays (the regions' neighbours, the callbacks' candidates) made each full
-    collection walk them all (pop_mpqp1_088's partition: 0.80 -> 0.54 s)."""
+    """Python's cyclic garbage collector paused: the enumeration's few reference cycles (the enumerator
+    and its explorer's callbacks) wait until after, and its millions of tuples and arrays (the regions'
+    neighbours, the callbacks' candidates) no longer make each full collection walk them all
+    (pop_mpqp1_088's partition: 0.80 -> 0.54 s, the same peak memory)."""
     enabled = gc.isenabled()
     gc.disable()
     try:
