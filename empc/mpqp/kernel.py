@@ -12,6 +12,7 @@ on POP mpQP1 problems of 679-21,295 regions.
 from __future__ import annotations
 
 import ctypes
+import functools
 import importlib.util
 import sys
 
@@ -330,14 +331,16 @@ class Explorer:
         code = self._lib.ex_store(self._x, key.ctypes.data, len(key), len(g), *pointers[:9], radius, *pointers[9:])
         return self._check(code)
 
-    def _pool(self, name, start=0, count=None):
-        """Elements start .. start + count of a pool (to its end by default), copied."""
+    def _pool(self, name, start=0, count=None, copy=True):
+        """Elements start .. start + count of a pool (to its end by default), copied (or a view of the
+        C's memory, for a caller that copies what it keeps)."""
         pool, dtype = getattr(self.state, name), np.dtype(_POOLS[name])
         count = pool.n - start if count is None else count
         if count <= 0:
             return np.empty(0, dtype)
         buffer = (ctypes.c_char * (count * dtype.itemsize)).from_address(pool.data + start * dtype.itemsize)
-        return np.frombuffer(buffer, dtype).copy()
+        array = np.frombuffer(buffer, dtype)
+        return array.copy() if copy else array
 
     def order(self, r) -> int:
         """The id of found region r."""
@@ -353,22 +356,25 @@ class Explorer:
                             self._pool("Kz", id * nv * n, nv * n).reshape(nv, n), self._pool("kz", id * nv, nv))
 
     def stacked(self):
-        """The regions found, in order, stacked as _Enumerator.stacked gives them."""
+        """The regions found, in order, stacked as _Enumerator.stacked gives them (from views of the pools:
+        what is kept is indexed or listed, so copied once)."""
         n, nv = self.n, self.nv
+        pool = functools.partial(self._pool, copy=False)
         order = self._pool("order")
-        nf, facet_at = self._pool("nf")[order], self._pool("facet_at")[order]
+        nf, facet_at = pool("nf")[order], pool("facet_at")[order]
         bounds = np.concatenate([[0], np.cumsum(nf)])
         rows = np.repeat(facet_at - bounds[:-1], nf) + np.arange(bounds[-1])    # their facets in the pools
-        G, g = self._pool("G").reshape(-1, n)[rows], self._pool("g")[rows]
-        k, key_at, keys = self._pool("k").tolist(), self._pool("key_at").tolist(), self._pool("keys").tolist()
-        nb_n, nb_at = self._pool("nb_n")[rows].tolist(), self._pool("nb_at")[rows].tolist()
-        nbs = self._pool("nbs").tolist()
+        G, g = pool("G").reshape(-1, n)[rows], pool("g")[rows]
+        k, key_at, keys = pool("k").tolist(), pool("key_at").tolist(), pool("keys").tolist()
+        nb_n, nb_at = pool("nb_n")[rows].tolist(), pool("nb_at")[rows].tolist()
+        nbs = pool("nbs").tolist()
         ids, edges = order.tolist(), bounds.tolist()
         actives = [tuple(keys[key_at[id]:key_at[id] + k[id]]) for id in ids]
-        per_facet = [tuple(nbs[at:at + count]) for at, count in zip(nb_at, nb_n)]
+        per_facet = [() if count == 0 else (nbs[at],) if count == 1 else tuple(nbs[at:at + count])
+                     for at, count in zip(nb_at, nb_n)]                  # most facets have 0 or 1
         neighbours = [tuple(per_facet[a:b]) for a, b in zip(edges, edges[1:])]
-        return (G, g, bounds, self._pool("Kz").reshape(-1, nv, n)[order], self._pool("kz").reshape(-1, nv)[order],
-                self._pool("center").reshape(-1, n)[order], self._pool("radius")[order].tolist(), actives, neighbours)
+        return (G, g, bounds, pool("Kz").reshape(-1, nv, n)[order], pool("kz").reshape(-1, nv)[order],
+                pool("center").reshape(-1, n)[order], pool("radius")[order].tolist(), actives, neighbours)
 
     def boundary(self):
         """The rows [G_f, g_f] of the facets found to bound Theta_f."""
