@@ -809,7 +809,8 @@ def _without_cyclic_gc():
     """Python's cyclic garbage collector paused: the enumeration's few reference cycles (the enumerator
     and its explorer's callbacks) wait until after, and its millions of tuples and arrays (the regions'
     neighbours, the callbacks' candidates) no longer make each full collection walk them all
-    (pop_mpqp1_088's partition: 0.80 -> 0.54 s, the same peak memory)."""
+    (pop_mpqp1_088's partition: 0.80 -> 0.54 s, the same peak memory). Process-wide, as the collector
+    is: other threads' cycles wait too, until the enumeration returns."""
     enabled = gc.isenabled()
     gc.disable()
     try:
