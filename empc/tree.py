@@ -52,10 +52,9 @@ Construction. Everything is decided in the parameter space scaled to the box, t 
    regions where the laws' order is fixed, and on critical regions mostly; the cell is split as before
    where it fails (a part Qhull could not clip; a discontinuous law; 4 of 1,785 leaves of
    pop_mpqp1_012, whose form was off by up to 6e-3 inside a part and exact at its vertices, before the
-   check looked inside the parts). A leaf costs its laws' rows instead of
-   a subtree: on POP mpQP1 and cart-pole partitions of 331-1047 regions, 9-15x fewer nodes, 4-10x fewer
-   table bytes and 2-2.6x less build time for 8 laws per leaf, at about the same worst-case
-   multiply-adds and the same inputs.
+   check looked inside the parts). A leaf costs its laws' rows instead of a subtree: on POP mpQP1 and
+   cart-pole partitions of 331-1047 regions, 9-15x fewer nodes, 4-10x fewer table bytes and 2-2.6x less
+   build time for 8 laws per leaf, at about the same worst-case multiply-adds and the same inputs.
 
 Scale. The exact parts cost a Qhull call for every part a node's hyperplane cuts, and on large
 partitions most nodes cut many (cart-pole: 3 nodes per region at 99 regions, 18 at 331, 43 at 579; the
@@ -750,7 +749,7 @@ class _Builder:
         slack = _LATTICE_SLACK * max(1.0, float(np.max(np.abs(coeffs))))
         bits = 1 << np.arange(len(laws))
         counts = [len(v) for v in V]                                 # all parts' vertices at once
-        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        first = _spans(counts)[:, 0]
         points = np.vstack(V)
         values = np.einsum("vi,jki->vkj", np.hstack([points, np.ones((len(points), 1))]), coeffs)
         own = np.repeat(np.searchsorted(laws, self.labels[S]), counts)    # each vertex's region's law
@@ -805,8 +804,7 @@ class _Builder:
         W, rho, V = W.copy(), rho.copy(), list(V)
         new = slice(len(hc) - fresh, None)                   # the rows of those hyperplanes
         counts = [len(v) for v in V]                         # each part's vertices beyond each new row
-        beyond = np.maximum.reduceat(np.vstack(V) @ Gc[new].T - hc[new], np.cumsum([0] + counts[:-1]),
-                                     axis=0) > tol.REDUNDANCY
+        beyond = np.maximum.reduceat(np.vstack(V) @ Gc[new].T - hc[new], _spans(counts)[:, 0], axis=0) > tol.REDUNDANCY
         cut = np.flatnonzero(beyond.any(axis=1))
         if not len(cut):
             return W, rho, V

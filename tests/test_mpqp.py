@@ -332,7 +332,7 @@ def test_compiled_region_is_the_python_region(case):
     not smaller than HiGHS's (to 1e-9; HiGHS's own optimum falls short by up to 4e-8 here, within its
     tolerances; the kernel LP's fell short by 2e-8, its point drifting off its working rows where c
     nearly lies in their span, before the step direction was projected twice there); a sliver's ball
-    (radius 1e-8 .. 1e-6) decided by the kernel where its point holds its rows to 1e-3 of the radius
+    (radius 2e-9 .. 1e-6) decided by the kernel where its point holds its rows to 1e-3 of the radius
     (pop_mpqp1_021's of 1.6e-7); the C leaves some balls and rows to the Python, exercised here too."""
     enumerator = solver._Enumerator(REGION_CASES[case], 100_000, None)
     assert enumerator.kernel is not None

@@ -134,11 +134,11 @@ def test_a_sliver_point_off_its_rows_or_unbounded_by_its_multipliers_is_left_to_
     A = np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, -1.0, 1.0], [0.0, 0.0, 1.0]])
     r = 1e-7
     b = np.array([r, r, 1.0, 1.0, 1.0])
-    weights, top, y, lam = np.ones(4), A[-1], np.array([0.0, 0.0, r]), np.array([0.5, 0.5, 0.0, 0.0, 0.0])
-    assert polytope_module._sliver(A, b, weights, top, y, lam)
-    assert not polytope_module._sliver(A, b, weights, top, y + [2e-3 * r, 0.0, 0.0], lam)
-    assert not polytope_module._sliver(A, b * [1.02, 1.0, 1.0, 1.0, 1.0], weights, top, y, lam)
-    assert not polytope_module._sliver(A, b / 100, weights, top, y / 100, lam)     # below 2 MIN_RADIUS
+    top, y, lam = A[-1], np.array([0.0, 0.0, r]), np.array([0.5, 0.5, 0.0, 0.0, 0.0])
+    assert polytope_module._sliver(A, b, top, y, lam)
+    assert not polytope_module._sliver(A, b, top, y + [2e-3 * r, 0.0, 0.0], lam)
+    assert not polytope_module._sliver(A, b * [1.02, 1.0, 1.0, 1.0, 1.0], top, y, lam)
+    assert not polytope_module._sliver(A, b / 100, top, y / 100, lam)     # below 2 MIN_RADIUS
 
 
 def test_unique_rows_is_numpys_unique():

@@ -297,7 +297,7 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0, threshold=tol
         start = np.zeros(k + 1)                   # feasible: w = 0 and r the least weighted slack
         start[k] = min(radius_cap, _min(g / weights))
         y, lam = lp.solve(-top, A, b, duals=True, start=start)
-        if y is None or (y[k] < 1e3 * tol.MIN_RADIUS and not _sliver(A, b, weights, top, y, lam)
+        if y is None or (y[k] < 1e3 * tol.MIN_RADIUS and not _sliver(A, b, top, y, lam)
                          and not _proves_bound(A, b, top, lam, 0.5 * threshold)):
             y = lp.solve(-top, A, b, exact=True)         # near the threshold: decide accurately
         if y is None:
@@ -306,16 +306,15 @@ def chebyshev(lp: LPCounter, G, g, E=None, e=None, radius_cap=1.0, threshold=tol
     return (w if N is None else x0 + N @ w), radius
 
 
-def _sliver(A, b, weights, a, y, lam):
+def _sliver(A, b, a, y, lam):
     """Whether the ball LP's point y and multipliers lam fix a small radius r = y[-1] >= 2 MIN_RADIUS
-    to 1e-3 r: its rows hold to 1e-3 r (in the row's weight, as the ball's radius) and the multipliers
+    to 1e-3 r: its rows hold to 1e-3 r (in the row's weight, A's last column) and the multipliers
     bound the optimum a'x by (1 + 1e-3) r (Farkas, as _proves_bound's first test). The enumeration's
     slivers (radii 2e-9 .. 1e-6) are then decided without HiGHS, whose tolerances are 1e-9."""
     r = y[-1]
     if r < 2 * tol.MIN_RADIUS:
         return False
-    slack = A @ y - b
-    if _max(slack[:-1] / weights) > 1e-3 * r or slack[-1] > 1e-3 * r:
+    if _max((A @ y - b) / A[:, -1]) > 1e-3 * r:
         return False
     mu = np.maximum(lam, 0.0)
     return mu @ b + 100.0 * _sum(np.abs(A.T @ mu - a)) <= (1 + 1e-3) * r
