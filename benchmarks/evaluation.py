@@ -34,7 +34,9 @@ are long (horizon 9: 5 min of CPU; pop_mpqp1_012, 1047 regions: 47 s): ``--pop``
 these rows. Partitions are cached
 in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or the problem's matrices) and the
 enumerator's sources. Tree build times are CPU seconds (numpy on one thread), the others wall-clock on
-this machine; compare them within one run.
+this machine; compare them within one run. With ``--jobs N`` each larger tree is built a second time by N
+worker processes (``build_tree(..., jobs=N)``, as ``empc compile`` does on all cores), its wall time
+beside the first build's CPU time, and the two trees must be bitwise the same.
 """
 
 from __future__ import annotations
@@ -432,7 +434,9 @@ def benchmark(name, seed, build_dir):
 # -- larger partitions ------------------------------------------------------------------------------
 
 CACHE = ROOT / "benchmarks" / ".cache"
-LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. 993 regions
+LARGE_HORIZONS = (5, 6, 7, 8, 9)
+TREE_ARRAYS = ("node_a", "node_b", "node_left", "node_right", "lattice_first", "lattice_law", "term_first",
+               "term_mask")     # cart-pole control horizons: 99 .. 993 regions
 LARGE_POP = ("pop_mpqp1_013", "pop_mpqp1_041")   # POP mpQP1 problems of 391 and 523 regions
 PYTHON_WALKS = 10_000       # theta per Python tree walk timing
 
@@ -470,24 +474,35 @@ def _problem_hash(problem):
     return digest.hexdigest()[:16]
 
 
-def _timed_tree(partition, Uz, Ut, u_min, u_max):
-    """(tree, CPU seconds to build it), numpy on one thread (the machine is shared)."""
+def _timed_tree(partition, Uz, Ut, u_min, u_max, jobs):
+    """(tree, CPU seconds to build it in this process, numpy on one thread (the machine is shared), and
+    the wall seconds of the build by ``jobs`` worker processes, text: "-" for jobs = 1). The second build
+    must give the same tree bitwise."""
     with threadpool_limits(1):
         start = time.process_time()
         tree = build_tree(partition, Uz, Ut, u_min, u_max)
-        return tree, time.process_time() - start
+        cpu = time.process_time() - start
+        if jobs == 1:
+            return tree, cpu, "-"
+        start = time.perf_counter()
+        again = build_tree(partition, Uz, Ut, u_min, u_max, jobs=jobs)
+        wall = time.perf_counter() - start
+    if any(getattr(tree, f).tobytes() != getattr(again, f).tobytes() for f in TREE_ARRAYS):
+        raise AssertionError(f"the tree built by {jobs} processes differs from the one of one process")
+    return tree, cpu, f"{wall:.1f} ({cpu / wall:.2f}x)"
 
 
-def large(seed, build_dir, horizons):
+def large(seed, build_dir, horizons, jobs):
     """One row per cart-pole control horizon: partition and tree sizes, build times, C against the bound."""
     raw = tomllib.loads((ROOT / "examples" / "cartpole_2n.toml").read_text(encoding="utf-8"))
     print("### Larger partitions: cart-pole (cartpole_2n with longer control horizons)\n")
     print(f"C: {C_EVALUATIONS:.0e} distinct theta uniform in the box; bound: the kernel of bound rows x "
           f"(n_theta + 1) multiply-adds (see the controllers above; the depth without lattice leaves, with them "
           f"the worst walk and its leaf's pieces beyond one law).\n")
-    print("| control horizon | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | lattice leaves "
-          "| table bytes | / formula | bound rows | C evaluate (ns) | bound kernel (ns) | evaluate / bound |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| control horizon | regions | enumeration (s) | laws | tree build (CPU s) | {jobs} processes (wall s) "
+          "| depth | nodes | lattice leaves | table bytes | / formula | bound rows | C evaluate (ns) | bound kernel (ns) "
+          "| evaluate / bound |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for horizon in horizons:
         data = copy.deepcopy(raw)
         data["name"] = f"cartpole_nu{horizon}"
@@ -495,8 +510,8 @@ def large(seed, build_dir, horizons):
         spec = spec_from_dict(data)
         problem = build_mpqp(spec)
         partition, enumeration = cached_partition(problem, f"{spec.name}-{spec_sha256(spec)[:16]}")
-        tree, build = _timed_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
-                                  spec.mpc.input_max)
+        tree, build, parallel = _timed_tree(partition, problem.u0_from_z, problem.u0_from_theta,
+                                            spec.mpc.input_min, spec.mpc.input_max, jobs)
         folder = Path(build_dir) / spec.name
         folder.mkdir()
         for file_name, content in render(spec, tree, kalman_filter(spec), targets=("c",)).items():
@@ -506,34 +521,34 @@ def large(seed, build_dir, horizons):
                        thetas, spec.nu, build_dir)
         stats = tree.stats()
         formula = _formula_bytes(stats, problem.n_theta, spec.nu)
-        print(f"| {horizon} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | "
+        print(f"| {horizon} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | {parallel} | "
               f"{stats['depth']} | {stats['nodes']} | {stats['lattice_leaves']} | {stats['table_bytes']} | "
               f"{stats['table_bytes'] / formula:.2f} | {bound_rows(tree)} | {ns['evaluate']:.1f} | {ns['bound']:.1f} "
               f"| {ns['evaluate'] / ns['bound']:.2f} |", flush=True)
     print()
 
 
-def large_pop(seed, names):
+def large_pop(seed, names, jobs):
     """One row per POP mpQP1 problem (``--pop``): the tree of u0 = z_1, unbounded. These problems have no
     spec, hence no generated C (the C renders a spec's controller): the walk is timed in Python."""
     print("### Larger partitions: POP mpQP1 (u0 = z_1, no input bounds)\n")
     print(f"No spec, so no generated C: the walk and the leaf's law are ``Tree.u0`` in Python on {PYTHON_WALKS} "
           f"theta uniform in the box (seed {seed}).\n")
-    print("| problem | regions | enumeration (s) | laws | tree build (CPU s) | depth | nodes | lattice leaves "
-          "| table bytes | / formula | n_theta | worst multiply-adds | Python Tree.u0 (us) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| problem | regions | enumeration (s) | laws | tree build (CPU s) | {jobs} processes (wall s) | depth "
+          "| nodes | lattice leaves | table bytes | / formula | n_theta | worst multiply-adds | Python Tree.u0 (us) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     problems = dict((label.split(" ")[1].strip("()"), problem) for label, problem in pop_problems())
     for name in names:
         problem = problems[name]
         partition, enumeration = cached_partition(problem, f"{name}-{_problem_hash(problem)}")
-        tree, build = _timed_tree(partition, np.eye(1, problem.n_z), np.zeros((1, problem.n_theta)),
-                                  [-np.inf], [np.inf])
+        tree, build, parallel = _timed_tree(partition, np.eye(1, problem.n_z), np.zeros((1, problem.n_theta)),
+                                            [-np.inf], [np.inf], jobs)
         thetas = np.random.default_rng(seed).uniform(problem.lb, problem.ub, size=(PYTHON_WALKS, problem.n_theta))
         walk = min(timeit.repeat(lambda: [tree.u0(theta) for theta in thetas], number=1,
                                  repeat=PYTHON_REPEATS)) / PYTHON_WALKS
         stats = tree.stats()
         formula = _formula_bytes(stats, problem.n_theta, 1)
-        print(f"| {name} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | "
+        print(f"| {name} | {len(partition)} | {enumeration:.1f} | {stats['laws']} | {build:.1f} | {parallel} | "
               f"{stats['depth']} | {stats['nodes']} | {stats['lattice_leaves']} | {stats['table_bytes']} | "
               f"{stats['table_bytes'] / formula:.2f} | {problem.n_theta} | {stats['multiply_adds']} | "
               f"{walk * 1e6:.1f} |", flush=True)
@@ -547,6 +562,9 @@ def main():
                         help="cart-pole control horizons of the larger partitions (none: skip them)")
     parser.add_argument("--pop", nargs="*", default=list(LARGE_POP),
                         help="POP mpQP1 problems (by name) of the larger partitions (none: skip them)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="also build each larger partition's tree with this many worker processes (wall "
+                        "time, the same tree asserted; default 1: not)")
     parser.add_argument("--skip-controllers", action="store_true",
                         help="only the larger partitions, not the committed controllers against online solvers")
     args = parser.parse_args()
@@ -555,9 +573,9 @@ def main():
             for name in CONTROLLERS:
                 benchmark(name, args.seed, build_dir)
         if args.horizons:
-            large(args.seed, build_dir, args.horizons)
+            large(args.seed, build_dir, args.horizons, args.jobs)
         if args.pop:
-            large_pop(args.seed, args.pop)
+            large_pop(args.seed, args.pop, args.jobs)
 
 
 if __name__ == "__main__":

@@ -44,7 +44,8 @@ def _compile(args) -> int:
 
     spec = load_spec(args.spec)
     targets = tuple(args.target) if args.target else ("python", "c")
-    folder = compile_spec(spec, args.output, targets=targets, real=args.real, progress=True, force=args.force)
+    folder = compile_spec(spec, args.output, targets=targets, real=args.real, progress=True, force=args.force,
+                          jobs=args.jobs)
     m = read_manifest(folder)
     print(f"{m['name']}: {m['regions']} regions, {m['laws']} distinct laws, {_tree_text(m)}, "
           f"{m['table_bytes']} table bytes ({m['real']}), "
@@ -118,6 +119,22 @@ def _bound(value, none):
     return none if value is None else f"{value:g}"
 
 
+def _cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _positive_int(text) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
 def main(argv=None) -> int:
     from .verify import C_FLAGS, FLOAT_TOLERANCE
 
@@ -151,6 +168,9 @@ def main(argv=None) -> int:
                       help="C real type (default: the spec's codegen.real, else double)")
     comp.add_argument("--force", action="store_true",
                       help="replace DIR/<name> even if it is not an empc output folder (its content is lost)")
+    comp.add_argument("--jobs", type=_positive_int, default=_cores(), metavar="N",
+                      help=f"processes that build the tree of a partition above 256 regions; the same tree "
+                      f"for any N (default: the {_cores()} cores available)")
     comp.set_defaults(run=_compile)
 
     ver = sub.add_parser("verify", help="check a generated controller against the online QP",

@@ -45,7 +45,7 @@ FEASIBLE_MARGIN = tol.LOCATE
 _FLOAT_MAX = float(np.finfo(np.float32).max)
 
 
-def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False) -> Path:  # noqa: A001 (the public name)
+def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False, jobs=1) -> Path:  # noqa: A001 (the public name)
     """Compile a spec into ``out_dir/<name>/``: its explicit law, estimator and manifest.
 
     Parameters
@@ -66,6 +66,10 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
     force : bool
         Replace an existing ``out_dir/<name>`` folder even if it is not an empc output folder
         (never a file or a symbolic link).
+    jobs : int
+        Processes that build the tree (:func:`empc.tree.build_tree`: above 256 regions, in worker
+        processes, so a script calling this with jobs > 1 needs the ``if __name__ == "__main__":``
+        guard); the same files for any number.
 
     Returns
     -------
@@ -101,7 +105,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         with _budget(spec, "codegen.max_table_bytes"):
             tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
                               spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
-                              progress=progress, lattice_laws=spec.codegen.lattice_laws)
+                              progress=progress, lattice_laws=spec.codegen.lattice_laws, jobs=jobs)
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
                        coverage=coverage_entry(coverage))
     return write_folder(files, out_dir, spec.name, force=force)

@@ -83,13 +83,25 @@ enumerator kernel's LP where built (``balls`` in ``_lp.c``: the same LP from the
 one), vertices only for the parts a hyperplane cuts. The table-size
 budget is checked before building (against the smallest tree possible: n_laws - 1 nodes, or
 n_laws / lattice_laws - 1 with lattice leaves) and at every node.
+
+Processes. The subtrees of a large partition's cells are independent, so ``jobs`` worker processes can
+grow them (``_Builder.build``): each takes a cell, builds its subtree but for the child cells of more
+than a share of the regions, which it hands back for the next free worker, and this process grafts the
+subtrees and numbers the nodes in pre-order. Nothing a node does depends on the order the cells are
+built in (its sample of normals is drawn from its regions, the LPs start cold, a part Qhull failed to
+clip is marked on the part), so the tree is the same bitwise for any number of processes: cart-pole
+Nu = 8 (579 regions) 50.6 -> 29.5 s and pop_mpqp1_077 (3,915) 98 -> 53 s wall with two on this 2-core
+machine.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
+import multiprocessing
 import sys
 import time
+import zlib
 from dataclasses import dataclass, fields
 from functools import cached_property
 
@@ -99,6 +111,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import QhullError, cKDTree
 
 from . import tolerances as tol
+from .blas import one_blas_thread
 from .errors import BudgetError
 from .mpqp.kernel import load_compiled
 from .mpqp.polytope import LPCounter, to_scaled, vertices
@@ -128,6 +141,9 @@ _COARSE_PROGRESS = 0.9
 
 #: Normals sampled among the facets of a coarsely split node (besides the axes and principal axes).
 _COARSE_DIRECTIONS = 64
+
+#: With jobs > 1, subtrees below cells of at most 1 / (this x jobs) of the regions go to the workers.
+_TASKS_PER_JOB = 8
 
 #: Sample points, uniform in the box, that weigh the splits by the volume of each law.
 _SAMPLES = 4096
@@ -437,6 +453,16 @@ def _table_bytes(n_nodes, n_laws, nu, n_theta, n_bounds, n_facets, real_size, la
     return size
 
 
+def _check_budget(max_table_bytes, shape, n_nodes, lattices=(0, 0, 0, 0)):
+    """Raises BudgetError when tables of n_nodes nodes and ``lattices`` (_table_bytes; ``shape`` its other
+    arguments) would exceed max_table_bytes (None: no limit)."""
+    size = _table_bytes(n_nodes, *shape, lattices)
+    if max_table_bytes is not None and size > max_table_bytes:
+        raise BudgetError(f"tree would need {size} bytes > max_table_bytes = {max_table_bytes}; "
+                          f"shrink the parameter box, raise codegen.max_table_bytes or set "
+                          f"codegen.lattice_laws (laws per lattice leaf, up to {LATTICE_BITS}) for smaller tables")
+
+
 def lattice_bytes(n_laws, most_pieces) -> tuple[int, int]:
     """Bytes of one law index and of one term mask in the C lattice tables: the narrowest of 1, 2, 4
     (C99's uint_least types) that holds n_laws - 1 and most_pieces bits."""
@@ -446,7 +472,7 @@ def lattice_bytes(n_laws, most_pieces) -> tuple[int, int]:
 
 
 def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_bytes=None,
-               real_size: int = 8, progress=None, lattice_laws=None) -> Tree:
+               real_size: int = 8, progress=None, lattice_laws=None, jobs=1) -> Tree:
     """The binary search tree of a partition's first-input law (Tøndel et al. 2003; module docstring).
 
     Parameters
@@ -469,6 +495,10 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         A cell where the law takes at most this many pieces (and at least 2) becomes a lattice leaf
         (module docstring, step 6); at most ``LATTICE_BITS``. Default: none in partitions of at most
         ``_EXACT_PARTITION`` regions (every leaf one law), ``_LATTICE_LAWS`` beyond.
+    jobs : int
+        Processes that build a partition of more than ``_EXACT_PARTITION`` regions (subtrees in worker
+        processes started with ``spawn``, so a script calling this with jobs > 1 needs the
+        ``if __name__ == "__main__":`` guard); the same tree for any number.
 
     Returns
     -------
@@ -504,25 +534,29 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         progress = _print_progress
     started = last_report = time.perf_counter()
 
+    shape = (n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size)
+    check = functools.partial(_check_budget, max_table_bytes, shape)
+
     def budget(n_nodes, lattices=(0, 0, 0, 0)):
         nonlocal last_report
         if progress is not None and time.perf_counter() - last_report > 1.0:
             last_report = time.perf_counter()
             progress({"nodes": n_nodes, "elapsed": last_report - started})
-        size = _table_bytes(n_nodes, n_laws, nu, n, n_bounds, len(ef) - n_bounds, real_size, lattices)
-        if max_table_bytes is not None and size > max_table_bytes:
-            raise BudgetError(f"tree would need {size} bytes > max_table_bytes = {max_table_bytes}; "
-                              f"shrink the parameter box, raise codegen.max_table_bytes or set "
-                              f"codegen.lattice_laws (laws per lattice leaf, up to {LATTICE_BITS}) for smaller tables")
+        check(n_nodes, lattices)
 
     if lattice_laws is None:
         lattice_laws = _LATTICE_LAWS if len(regions) > _EXACT_PARTITION else 1
     if not 1 <= lattice_laws <= LATTICE_BITS:
         raise ValueError(f"build_tree: lattice_laws must be 1 .. {LATTICE_BITS}, got {lattice_laws}")
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"build_tree: jobs must be a positive integer, got {jobs}")
     budget(-(-n_laws // lattice_laws) - 1)    # the fewest nodes: leaves of one law, or of lattice_laws laws
     nodes = _Nodes(n, n_laws, nu)
     laws_t = np.concatenate([F[first] * s, (F[first] @ c + g[first])[:, :, None]], axis=2)   # on [t, 1]
-    root = -1 if n_laws == 1 else _Builder(regions, labels, budget, c, s, laws_t, lattice_laws).build(nodes)
+    if n_laws == 1:
+        root = -1
+    else:
+        root = _Builder(regions, labels, budget, check, c, s, laws_t, lattice_laws).build(nodes, int(jobs))
     return Tree(**nodes.arrays(c, s), law_F=F[first], law_g=g[first], feasible_E=Ef, feasible_e=ef, u_min=u_min,
                 u_max=u_max, region_law=labels, root=root)
 
@@ -603,6 +637,57 @@ class _Nodes:
         self.right.append(0)
         return len(self.b) - 1
 
+    def graft(self, other, code):
+        """Appends the tables of a subtree built apart (``other``, numbered from 0, root ``code``); returns
+        the root's code here."""
+        nodes, lattices = len(self.b), len(self.lattice_first) - 1
+        pieces, terms = len(self.lattice_law), len(self.term_mask)
+
+        def moved(c):
+            return c + nodes if c >= 0 else c - lattices if c < -self.n_laws else c
+
+        self.a += other.a
+        self.b += other.b
+        self.left += [moved(c) for c in other.left]
+        self.right += [moved(c) for c in other.right]
+        self.lattice_law += other.lattice_law
+        self.lattice_first += [f + pieces for f in other.lattice_first[1:]]
+        self.term_mask += other.term_mask
+        self.term_first += [f + terms for f in other.term_first[1:]]
+        self.most = max(self.most, other.most)
+        return moved(code)
+
+    def renumber(self, root):
+        """Numbers the nodes and lattice leaves in pre-order from ``root`` (left first), as one build
+        does; returns the root's code."""
+        order, leaves, stack = [], [], [root]
+        while stack:
+            c = stack.pop()
+            if c >= 0:
+                order.append(c)
+                stack += [self.right[c], self.left[c]]
+            elif c < -self.n_laws:
+                leaves.append(-c - self.n_laws - 1)
+        node_at = {old: new for new, old in enumerate(order)}
+        leaf_at = {old: new for new, old in enumerate(leaves)}
+
+        def moved(c):
+            if c >= 0:
+                return node_at[c]
+            return -(self.n_laws + leaf_at[-c - self.n_laws - 1] + 1) if c < -self.n_laws else c
+
+        self.a, self.b = [self.a[i] for i in order], [self.b[i] for i in order]
+        self.left, self.right = [moved(self.left[i]) for i in order], [moved(self.right[i]) for i in order]
+        laws, first, masks, term_first = self.lattice_law, self.lattice_first, self.term_mask, self.term_first
+        self.lattice_law, self.lattice_first, self.term_mask, self.term_first = [], [0], [], [0]
+        for i in leaves:
+            self.lattice_law += laws[first[i]:first[i + 1]]
+            self.lattice_first.append(len(self.lattice_law))
+            for k in range(i * self.nu, (i + 1) * self.nu):
+                self.term_mask += masks[term_first[k]:term_first[k + 1]]
+                self.term_first.append(len(self.term_mask))
+        return moved(root)
+
     def arrays(self, c, s):
         """The Tree's node and lattice fields; nodes in theta, unit-norm normals: a_t't <= b_t with
         t = (theta - c) / s is (a_t / s)'theta <= b_t + (a_t / s)'c."""
@@ -621,16 +706,16 @@ class _Nodes:
 class _Builder:
     """The construction over the regions' vertex sets (module docstring)."""
 
-    def __init__(self, regions, labels, budget, c, s, laws_t, lattice_laws):
+    def __init__(self, regions, labels, budget, check, c, s, laws_t, lattice_laws):
         self.labels = labels
-        self.budget = budget
+        self.budget = budget          # checks the table size (and reports progress) at each node
+        self.check = check            # the same check without the reports (for the worker processes)
         self.laws_t = laws_t
         self.lattice_laws = lattice_laws
-        self.inexact = set()          # regions whose vertex sets stayed supersets (Qhull failed): no lattice
         large = len(regions) > _EXACT_PARTITION                      # (module docstring, Scale)
         self.exact_regions = _EXACT_REGIONS if large else len(regions)
-        self.rng = np.random.default_rng(0)
-        self.lp = LPCounter()
+        rng = np.random.default_rng(0)
+        self.lp = LPCounter(warm=False)
         self.n = len(c)
         self.Gb = np.vstack([np.eye(self.n), -np.eye(self.n)])     # the box, |t| <= 1
         self.hb = np.ones(2 * self.n)
@@ -651,7 +736,7 @@ class _Builder:
         self.facets = list(zip(np.split(row_plane, ends[:-1]), np.split(row_sign, ends[:-1])))
         self.vertices = corners
         samples = 0 if large else _SAMPLES
-        self.points = self.rng.uniform(-1.0, 1.0, (samples, self.n))
+        self.points = rng.uniform(-1.0, 1.0, (samples, self.n))
         self.point_law = self._point_laws() if samples else np.zeros(0, dtype=np.int64)
 
     def _point_laws(self):
@@ -670,21 +755,64 @@ class _Builder:
 
     # -- the tree ----------------------------------------------------------------------------------
 
-    def build(self, nodes) -> int:
-        """Fills ``nodes``; returns the root (child encoding)."""
+    def __getstate__(self):
+        """What a worker process needs: no progress reports, no HiGHS instance (it makes its own)."""
+        state = dict(self.__dict__, budget=self.check, lp=None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state, lp=LPCounter(warm=False))
+
+    def build(self, nodes, jobs=1) -> int:
+        """Fills ``nodes``; returns the root (child encoding).
+
+        With ``jobs`` > 1 (partitions above ``_EXACT_PARTITION`` regions) that many worker processes
+        grow the tree: each takes a cell, builds its subtree and hands back the cells of more than
+        1 / (``_TASKS_PER_JOB`` jobs) of the regions below it, which go to the next free worker; the
+        subtrees are grafted here and renumbered in pre-order. The tree is the same as built in one
+        process: what a node does depends only on its cell (its own sample of normals, no LP warm
+        starts, each part's looseness carried with it), and one process numbers in pre-order."""
         root = [0]
         depth = np.min(self.hb[:, None] - self.Gb @ self.cheb.T, axis=0)
-        # (the parent's child slot as list and index, regions, a ball (centre, radius) in each region's
-        # part of the cell, their vertex sets, the sample points in the cell, path of (normal, offset,
-        # side, facet hyperplane or -1), how many of the last hyperplanes of the path the vertex sets
-        # do not account for yet: coarse splits leave the clipping to the first exact node)
         everything = np.arange(len(self.labels))
-        stack = [(root, 0, everything, self.cheb, np.minimum(self.radius, depth), list(self.vertices),
-                  np.flatnonzero(self.point_law >= 0), (), 0)]
+        # a cell: the parent's child slot as list and index, regions, a ball (centre, radius) in each
+        # region's part of the cell, their vertex sets, whether each is loose (a superset, Qhull failed),
+        # the sample points in the cell, path of (normal, offset, side, facet hyperplane or -1), how many
+        # of the last hyperplanes of the path the vertex sets do not account for yet (coarse splits leave
+        # the clipping to the first exact node)
+        cell = (root, 0, everything, self.cheb, np.minimum(self.radius, depth), list(self.vertices),
+                np.zeros(len(everything), dtype=bool), np.flatnonzero(self.point_law >= 0), (), 0)
+        if jobs <= 1 or self.exact_regions == len(self.labels):
+            self._grow(nodes, [cell])
+            return root[0]
+        cap = max(self.exact_regions, len(self.labels) // (_TASKS_PER_JOB * jobs))
+        with multiprocessing.get_context("spawn").Pool(jobs, _start_worker, (self,)) as pool:
+            running = [(root, 0, pool.apply_async(_subtree, (cell[2:], cap)))]
+            while running:
+                done = [task for task in running if task[2].ready()]
+                if not done:
+                    running[0][2].wait(0.01)
+                    self.budget(*nodes.sizes())
+                    continue
+                for task in done:
+                    running.remove(task)
+                    slot, index, result = task
+                    code, subtree, larger = result.get()
+                    offset = len(nodes)
+                    slot[index] = nodes.graft(subtree, code)
+                    for side, node, child in larger:
+                        running.append(((nodes.left, nodes.right)[side], node + offset,
+                                        pool.apply_async(_subtree, (child, cap))))
+                self.budget(*nodes.sizes())
+        return nodes.renumber(root[0])
+
+    def _grow(self, nodes, stack, cap=None, defer=None):
+        """Builds the subtrees of the cells on ``stack`` into ``nodes``, in pre-order; a child cell of more
+        than ``cap`` regions goes to ``defer`` instead, if given."""
         while stack:
-            slot, index, S, W, rho, V, X, path, fresh = stack.pop()
+            slot, index, S, W, rho, V, loose, X, path, fresh = stack.pop()
             if path:
-                S, W, rho, V = self._meeting_cell(S, W, rho, V, path)
+                S, W, rho, V, loose = self._meeting_cell(S, W, rho, V, loose, path)
             laws = np.unique(self.labels[S])
             if len(laws) < 2:             # one law; or none, a cell that meets no region: keep the default
                 if len(laws):
@@ -692,9 +820,9 @@ class _Builder:
                 continue
             if len(laws) <= self.lattice_laws:
                 if fresh:
-                    W, rho, V = self._clip(S, W, rho, V, path, fresh)
+                    W, rho, V, loose = self._clip(S, W, rho, V, loose, path, fresh)
                     fresh = 0
-                terms = None if self.inexact.intersection(S.tolist()) else self._lattice(S, V, laws)
+                terms = None if loose.any() else self._lattice(S, V, laws)
                 if terms is not None:
                     slot[index] = nodes.add_lattice(laws.tolist(), terms)
                     self.budget(*nodes.sizes())
@@ -704,7 +832,7 @@ class _Builder:
                 split = None                  # the unclipped sets no longer tell the regions apart
             if split is None:
                 if fresh:
-                    W, rho, V = self._clip(S, W, rho, V, path, fresh)
+                    W, rho, V, loose = self._clip(S, W, rho, V, loose, path, fresh)
                     fresh = 0
                 split = self._best(S, V, X)
                 if split is None:
@@ -723,11 +851,14 @@ class _Builder:
                 laws = np.unique(self.labels[S[inside]])
                 child_slot[node] = -(int(laws[0]) + 1)       # final unless the child is split further
                 if len(laws) > 1:
-                    children.append((child_slot, node, S[inside], W[inside], rho[inside],
-                                     [V[k] for k in np.flatnonzero(inside)], X[left != side],
-                                     path + ((a, b, side, j),), fresh + 1))
+                    child = (child_slot, node, S[inside], W[inside], rho[inside],
+                             [V[k] for k in np.flatnonzero(inside)], loose[inside], X[left != side],
+                             path + ((a, b, side, j),), fresh + 1)
+                    if defer is not None and np.count_nonzero(inside) > cap:
+                        defer(side, child)
+                    else:
+                        children.append(child)
             stack.extend(reversed(children))                  # left subtree first: pre-order
-        return root[0]
 
     def _lattice(self, S, V, laws):
         """Per input, the terms (bit masks over ``laws``) of the lattice form of the law on a cell where
@@ -778,10 +909,10 @@ class _Builder:
         x = self.lp.solve(c, A, np.zeros(m + v), np.append(np.ones(v), 0.0)[None], [1.0], exact=True)
         return np.inf if x is None else x[-1]
 
-    def _meeting_cell(self, S, W, rho, V, path):
+    def _meeting_cell(self, S, W, rho, V, loose, path):
         """The regions of S whose part in the node's cell (the box and the half-spaces on its path)
         holds a ball of radius > tol.REDUNDANCY, with such balls (W, rho) and their parent's vertex
-        sets (V). The parent's ball of a region still serves if it reaches far enough into the side of
+        sets (V, loose). The parent's ball of a region still serves if it reaches far enough into the side of
         the last hyperplane; otherwise an LP decides."""
         a, b, side, _ = path[-1]
         sign = 1 - 2 * side                                   # the side is sign * (a't - b) <= 0
@@ -792,22 +923,22 @@ class _Builder:
             G, h = _cell(self.Gb, self.hb, path)
             W[doubtful], rho[doubtful] = self._balls(self.rows, self.bounds, self.span[S[doubtful]], G, h, W[doubtful])
         keep = np.flatnonzero(rho > tol.REDUNDANCY)
-        return S[keep], W[keep], rho[keep], [V[k] for k in keep]
+        return S[keep], W[keep], rho[keep], [V[k] for k in keep], loose[keep]
 
-    def _clip(self, S, W, rho, V, path, fresh):
-        """(W, rho, V) with V the vertex sets of the regions' parts in the cell, from those before the
-        last ``fresh`` hyperplanes of the path: a part they cut is recomputed from its facets and the
-        cutting hyperplanes, about its Chebyshev centre (which gives a new ball W, rho). Should Qhull
-        fail, the old vertices stay: a superset, so the sides stay conservative (but no lattice leaf
-        holds that region, whose form needs the exact part)."""
+    def _clip(self, S, W, rho, V, loose, path, fresh):
+        """(W, rho, V, loose) with V the vertex sets of the regions' parts in the cell, from those before
+        the last ``fresh`` hyperplanes of the path: a part they cut is recomputed from its facets and
+        the cutting hyperplanes, about its Chebyshev centre (which gives a new ball W, rho). Should Qhull
+        fail, the old vertices stay: a superset, so the sides stay conservative, and the part is loose
+        from there on (no lattice leaf holds it, whose form needs the exact part)."""
         Gc, hc = _cell(self.Gb, self.hb, path)
-        W, rho, V = W.copy(), rho.copy(), list(V)
+        W, rho, V, loose = W.copy(), rho.copy(), list(V), loose.copy()
         new = slice(len(hc) - fresh, None)                   # the rows of those hyperplanes
         counts = [len(v) for v in V]                         # each part's vertices beyond each new row
         beyond = np.maximum.reduceat(np.vstack(V) @ Gc[new].T - hc[new], _spans(counts)[:, 0], axis=0) > tol.REDUNDANCY
         cut = np.flatnonzero(beyond.any(axis=1))
         if not len(cut):
-            return W, rho, V
+            return W, rho, V, loose
         parts = []                                           # (k, the rows of a cut part's facets)
         for k in cut:
             G, h = np.vstack([self.G[S[k]], Gc]), np.concatenate([self.h[S[k]], hc])
@@ -822,8 +953,8 @@ class _Builder:
             try:
                 V[k] = vertices(self.lp, G, h, W[k])
             except QhullError:
-                self.inexact.add(int(S[k]))
-        return W, rho, V
+                loose[k] = True
+        return W, rho, V, loose
 
     def _balls(self, G, h, span, Gc, hc, T0):
         """_ball of each polytope {G[a:b] t <= h[a:b], Gc t <= hc}, (a, b) the rows of ``span``, from its
@@ -873,8 +1004,9 @@ class _Builder:
         """Normals to sweep at a node of regions S: the facet normals of S (a deterministic sample of
         ``count`` beyond that), the axes and the principal axes of the regions' centres."""
         planes = np.unique(np.concatenate([self.facets[r][0] for r in S]))
-        if len(planes) > count:
-            planes = np.sort(self.rng.choice(planes, count, replace=False))
+        if len(planes) > count:                # drawn by the cell's regions: the same in any process
+            rng = np.random.default_rng(zlib.crc32(S.astype(np.int64).tobytes()))
+            planes = np.sort(rng.choice(planes, count, replace=False))
         centres = self.cheb[S] - self.cheb[S].mean(axis=0)
         principal = np.linalg.svd(centres, full_matrices=False)[2]
         principal *= np.where(principal[np.arange(len(principal)), np.argmax(np.abs(principal), axis=1)] < 0,
@@ -923,6 +1055,28 @@ class _Builder:
             if np.any(inR if sign > 0 else inL):              # some other region lies beyond
                 return self.A[j], self.b[j], j, inL, inR
         return -(int(self.labels[r]) + 1)
+
+
+#: The builder a worker process grows subtrees with (``_start_worker``).
+_WORKER = None
+
+
+def _start_worker(builder):
+    global _WORKER
+    _WORKER = builder
+
+
+def _subtree(cell, cap):
+    """A cell's subtree, built in a worker process but for its child cells of more than ``cap`` regions:
+    (its root's code, its own _Nodes, those cells as (side, parent node, cell without the slot))."""
+    nodes, root, larger = _Nodes(_WORKER.n, *_WORKER.laws_t.shape[:2]), [0], []
+
+    def defer(side, child):
+        larger.append((side, child[1], child[2:]))
+
+    with one_blas_thread():
+        _WORKER._grow(nodes, [(root, 0) + cell], cap, defer)
+    return root[0], nodes, larger
 
 
 def _cell(Gb, hb, path):

@@ -1,6 +1,7 @@
 """empc.tree: the point-location tree against sequential search, its laws, depth, statuses and budget."""
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -17,6 +18,7 @@ from empc.mpqp.polytope import LPCounter
 from empc.tree import Tree, build_tree
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
 SAMPLES = 10_000
 LAW = 1e-9              # agreement of two evaluations of one law, relative to max(1, |u|)
 BUDGET_MESSAGE = (r"tree would need \d+ bytes > max_table_bytes = {}; shrink the parameter box, raise "
@@ -290,6 +292,71 @@ def test_coarse_build_is_deterministic(coarse_case):
     case, again, _ = coarse_case
     for name in ("node_a", "node_b", "node_left", "node_right"):
         assert getattr(case.tree, name).tobytes() == getattr(again, name).tobytes()
+
+
+@pytest.fixture(scope="module")
+def pop_041():
+    """pop_mpqp1_041 (523 regions in 3 parameters, 513 laws of u0 = z_1): a large partition, built in
+    one process."""
+    p = json.loads(POP_FILE.read_text())["problems"][40]
+    problem = empc.MPQP(H=p["H"], f=p["f"], F=p["F"], A=p["A"], b=p["b"], B=p["B"], lb=p["lb"], ub=p["ub"])
+    return make_case(problem, np.eye(1, problem.n_z), np.zeros((1, problem.n_theta)), [-np.inf], [np.inf])
+
+
+TREE_ARRAYS = ("node_a", "node_b", "node_left", "node_right", "lattice_first", "lattice_law", "term_first",
+               "term_mask")
+
+
+def test_worker_processes_build_the_same_tree(pop_041):
+    # subtrees grown in two and three worker processes, grafted and renumbered: bitwise the tree of one
+    # process (which numbers in pre-order), lattice leaves included
+    c = pop_041
+    assert len(c.partition) > empc.tree._EXACT_PARTITION and c.tree.n_lattices > 100
+    for jobs in (2, 3):
+        tree = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, jobs=jobs)
+        for name in TREE_ARRAYS:
+            assert getattr(tree, name).tobytes() == getattr(c.tree, name).tobytes(), (jobs, name)
+
+
+def test_worker_processes_keep_the_budget(pop_041):
+    # a budget the finished tree exceeds stops the build with worker processes too
+    c = pop_041
+    size = c.tree.table_bytes()
+    with pytest.raises(BudgetError, match=BUDGET_MESSAGE.format(size // 2)):
+        build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=size // 2, jobs=2)
+
+
+def test_grafted_subtrees_are_renumbered_in_pre_order(lattice_case):
+    # the tables of a tree cut into its root and the two subtrees below it, grafted in reverse order
+    # (right subtree first) and renumbered: the same arrays as the tree's
+    t = lattice_case.tree
+    n_laws, nu = t.n_laws, t.nu
+
+    def subtree(code, nodes):
+        """Copies the subtree at ``code`` of t into nodes (numbered from 0); its root's code there."""
+        if code >= 0:
+            node = nodes.add(t.node_a[code], t.node_b[code])
+            nodes.left[node], nodes.right[node] = subtree(t.node_left[code], nodes), subtree(t.node_right[code], nodes)
+            return node
+        if code < -n_laws:
+            leaf = -code - n_laws - 1
+            terms = [t.term_mask[t.term_first[k]:t.term_first[k + 1]].tolist()
+                     for k in range(leaf * nu, (leaf + 1) * nu)]
+            return nodes.add_lattice(t.lattice_law[t.lattice_first[leaf]:t.lattice_first[leaf + 1]].tolist(), terms)
+        return int(code)
+
+    nodes = empc.tree._Nodes(t.n_theta, n_laws, nu)
+    root = nodes.add(t.node_a[0], t.node_b[0])
+    for side, code in ((1, t.node_right[0]), (0, t.node_left[0])):
+        part = empc.tree._Nodes(t.n_theta, n_laws, nu)
+        (nodes.left, nodes.right)[side][root] = nodes.graft(part, subtree(code, part))
+    assert nodes.right[root] == 1 != nodes.left[root]               # grafted out of pre-order
+    assert nodes.renumber(root) == 0
+    for name, value in (("node_a", nodes.a), ("node_b", nodes.b), ("node_left", nodes.left),
+                        ("node_right", nodes.right), ("lattice_first", nodes.lattice_first),
+                        ("lattice_law", nodes.lattice_law),
+                        ("term_first", nodes.term_first), ("term_mask", nodes.term_mask)):
+        np.testing.assert_array_equal(np.array(value).reshape(getattr(t, name).shape), getattr(t, name), err_msg=name)
 
 
 def test_vertices_recentre_when_qhull_gives_points_at_infinity(monkeypatch):

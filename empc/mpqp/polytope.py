@@ -34,9 +34,10 @@ class LPCounter:
     optimum (infeasibility included: DAQP calls some thin feasible sets infeasible).
     """
 
-    def __init__(self):
+    def __init__(self, warm=True):
         self.count = 0
         self.exact = 0           # of which solved by HiGHS
+        self.warm = warm         # HiGHS starts from the previous basis when the matrix is the same
         self._matrix = None      # the constraint matrix HiGHS holds
 
     @functools.cached_property
@@ -130,7 +131,8 @@ class LPCounter:
     def _highs(self, c, A_ub, b_ub, A_eq, b_eq, upper):
         """The LP with HiGHS's dual simplex (feasibility tolerances ``tol.LP``). An LP on the constraint
         matrix of the previous one (a minimal form's rows, one after another) changes only costs and
-        bounds, so HiGHS starts from the previous basis (about half the time)."""
+        bounds, so HiGHS starts from the previous basis (about half the time), unless ``warm`` is off
+        (the tree's LPs, whose results must not depend on the order they are solved in)."""
         self.exact += 1
         n = len(c)
         A = np.ascontiguousarray(A_ub if A_eq is None else np.vstack([A_ub, A_eq]), dtype=float)
@@ -143,7 +145,7 @@ class LPCounter:
         if upper is not None:
             col_upper[-1] = upper
         solver = self._solver
-        if self._matrix is not None and self._matrix.shape == A.shape and np.array_equal(self._matrix, A):
+        if self.warm and self._matrix is not None and self._matrix.shape == A.shape and np.array_equal(self._matrix, A):
             solver.changeColsCost(n, np.arange(n, dtype=np.int32), np.asarray(c, float))
             solver.changeColsBounds(n, np.arange(n, dtype=np.int32), np.full(n, -highspy.kHighsInf), col_upper)
             solver.changeRowsBounds(m, np.arange(m, dtype=np.int32), lower, upper_rows)
