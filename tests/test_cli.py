@@ -171,6 +171,22 @@ def test_module_entry_point(tmp_path):
     assert result.stderr.startswith("empc: error: ") and result.stderr.count("\n") == 1
 
 
+def test_module_entry_point_is_guarded():
+    """The tree's worker processes (spawn) import the main module: importing empc.__main__ must not run
+    the command line."""
+    result = subprocess.run([sys.executable, "-c", "import empc.__main__"], capture_output=True, text=True,
+                            check=False)
+    assert (result.returncode, result.stdout, result.stderr) == (0, "", "")
+
+
+def test_compile_jobs_must_be_positive(tmp_path, spec_file, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["compile", str(spec_file), "-o", str(tmp_path / "out"), "--jobs", "0"])
+    assert info.value.code == 2
+    assert "--jobs: expected a positive integer, got '0'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("table, line", [("[codegen]\nmax_table_bytes = 100\n", "byte"),
                                          ("[explicit]\nmax_regions = 2\n", "region")])
 def test_budgets_are_one_line(tmp_path, capsys, table, line):
