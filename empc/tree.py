@@ -89,9 +89,9 @@ grow them (``_Builder.build``): each takes a cell, builds its subtree but for th
 than a share of the regions, which it hands back for the next free worker, and this process grafts the
 subtrees and numbers the nodes in pre-order. Nothing a node does depends on the order the cells are
 built in (its sample of normals is drawn from its regions, the LPs start cold, a part Qhull failed to
-clip is marked on the part), so the tree is the same bitwise for any number of processes: cart-pole
-Nu = 8 (579 regions) 50.6 -> 29.5 s and pop_mpqp1_077 (3,915) 98 -> 53 s wall with two on this 2-core
-machine.
+clip is marked on the part), so the tree is the same bitwise for any number of processes. Each worker
+holds a copy of the regions' rows and vertex sets. Cart-pole Nu = 8 (579 regions): 49.2 s of CPU in one
+process, 29.8 s wall in two on this 2-core machine.
 """
 
 from __future__ import annotations
@@ -757,8 +757,7 @@ class _Builder:
 
     def __getstate__(self):
         """What a worker process needs: no progress reports, no HiGHS instance (it makes its own)."""
-        state = dict(self.__dict__, budget=self.check, lp=None)
-        return state
+        return dict(self.__dict__, budget=self.check, lp=None)
 
     def __setstate__(self, state):
         self.__dict__.update(state, lp=LPCounter(warm=False))
