@@ -31,7 +31,9 @@ kernel. Then one row per POP mpQP1 problem (``--pop``, default pop_mpqp1_013 and
 523 regions) for the law u0 = z_1: the same tree columns, the worst-case multiply-adds, and the walk with
 its leaf's law timed in Python (``Tree.u0``), since without a spec there is no generated C. Larger builds
 are long (horizon 9: 5 min of CPU; pop_mpqp1_012, 1047 regions: 47 s): ``--pop`` with no names skips
-these rows. Partitions are cached
+these rows. ``--random N_Z,M,N_THETA,SEED ...`` adds such rows for random mpQPs of the test suite's
+generator (``tests/test_mpqp.py``), e.g. 10,60,3,1 / 14,120,3,2 / 16,160,3,4 for 12,304 / 51,093 / 99,208
+regions in 3 parameters. Partitions are cached
 in ``benchmarks/.cache/`` (gitignored), keyed by the spec (or the problem's matrices) and the
 enumerator's sources. Tree build times are CPU seconds (numpy on one thread), the others wall-clock on
 this machine; compare them within one run. With ``--jobs N`` each larger tree is built a second time by N
@@ -73,6 +75,9 @@ from empc.tree import build_tree  # noqa: E402
 from empc.output import read_manifest  # noqa: E402
 from empc.verify import C_FLAGS, find_compiler, import_generated  # noqa: E402
 from enumeration import pop_problems  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tests"))
+from test_mpqp import random_mpqp  # noqa: E402
 
 CONTROLLERS = ("cartpole_2n", "cartpole_1n")
 POOL = 10_000               # theta drawn per controller; the Python evaluate uses all of them
@@ -528,19 +533,18 @@ def large(seed, build_dir, horizons, jobs):
     print()
 
 
-def large_pop(seed, names, jobs):
-    """One row per POP mpQP1 problem (``--pop``): the tree of u0 = z_1, unbounded. These problems have no
-    spec, hence no generated C (the C renders a spec's controller): the walk is timed in Python."""
-    print("### Larger partitions: POP mpQP1 (u0 = z_1, no input bounds)\n")
+def large_mpqps(seed, title, problems, jobs):
+    """One row per mpQP of ``problems`` ((name, MPQP) pairs; ``--pop``, ``--random``): the tree of u0 = z_1,
+    unbounded. These problems have no spec, hence no generated C (the C renders a spec's controller): the
+    walk is timed in Python."""
+    print(f"### Larger partitions: {title} (u0 = z_1, no input bounds)\n")
     print(f"No spec, so no generated C: the walk and the leaf's law are ``Tree.u0`` in Python on {PYTHON_WALKS} "
           f"theta uniform in the box (seed {seed}).\n")
     print(f"| problem | regions | enumeration (s) | laws | tree build (CPU s) | {jobs} processes (wall s) | depth "
           "| nodes | lattice leaves | table bytes | / formula | n_theta | worst multiply-adds | Python Tree.u0 (us) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    problems = dict((label.split(" ")[1].strip("()"), problem) for label, problem in pop_problems())
-    for name in names:
-        problem = problems[name]
-        partition, enumeration = cached_partition(problem, f"{name}-{_problem_hash(problem)}")
+    for name, problem in problems:
+        partition, enumeration = cached_partition(problem, f"{name.replace(' ', '_')}-{_problem_hash(problem)}")
         tree, build, parallel = _timed_tree(partition, np.eye(1, problem.n_z), np.zeros((1, problem.n_theta)),
                                             [-np.inf], [np.inf], jobs)
         thetas = np.random.default_rng(seed).uniform(problem.lb, problem.ub, size=(PYTHON_WALKS, problem.n_theta))
@@ -555,6 +559,14 @@ def large_pop(seed, names, jobs):
     print()
 
 
+def _random_problem(text):
+    """argparse type: N_Z,M,N_THETA,SEED as four integers."""
+    values = tuple(int(v) for v in text.split(","))
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"expected N_Z,M,N_THETA,SEED, got {text!r}")
+    return values
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
@@ -562,6 +574,9 @@ def main():
                         help="cart-pole control horizons of the larger partitions (none: skip them)")
     parser.add_argument("--pop", nargs="*", default=list(LARGE_POP),
                         help="POP mpQP1 problems (by name) of the larger partitions (none: skip them)")
+    parser.add_argument("--random", type=_random_problem, nargs="*", default=[], metavar="N_Z,M,N_THETA,SEED",
+                        help="random mpQPs (tests/test_mpqp.py's random_mpqp) of the larger partitions, e.g. "
+                        "16,160,3,4 (99,208 regions in 3 parameters); default none")
     parser.add_argument("--jobs", type=int, default=1,
                         help="also build each larger partition's tree with this many worker processes (wall "
                         "time, the same tree asserted; default 1: not)")
@@ -575,7 +590,12 @@ def main():
         if args.horizons:
             large(args.seed, build_dir, args.horizons, args.jobs)
         if args.pop:
-            large_pop(args.seed, args.pop, args.jobs)
+            pop = dict((label.split(" ")[1].strip("()"), problem) for label, problem in pop_problems())
+            large_mpqps(args.seed, "POP mpQP1", [(name, pop[name]) for name in args.pop], args.jobs)
+        if args.random:
+            problems = [(f"random n_z={n_z} m={m} n_theta={n_theta} seed={s}", random_mpqp(n_z, m, n_theta, s))
+                        for n_z, m, n_theta, s in args.random]
+            large_mpqps(args.seed, "random mpQPs of the test suite's kind", problems, args.jobs)
 
 
 if __name__ == "__main__":
