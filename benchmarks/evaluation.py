@@ -439,9 +439,9 @@ def benchmark(name, seed, build_dir):
 # -- larger partitions ------------------------------------------------------------------------------
 
 CACHE = ROOT / "benchmarks" / ".cache"
-LARGE_HORIZONS = (5, 6, 7, 8, 9)
+LARGE_HORIZONS = (5, 6, 7, 8, 9)     # cart-pole control horizons: 99 .. 993 regions
 TREE_ARRAYS = ("node_a", "node_b", "node_left", "node_right", "lattice_first", "lattice_law", "term_first",
-               "term_mask")     # cart-pole control horizons: 99 .. 993 regions
+               "term_mask")         # a tree's tables, compared between one process and many
 LARGE_POP = ("pop_mpqp1_013", "pop_mpqp1_041")   # POP mpQP1 problems of 391 and 523 regions
 PYTHON_WALKS = 10_000       # theta per Python tree walk timing
 
@@ -505,8 +505,8 @@ def large(seed, build_dir, horizons, jobs):
           f"(n_theta + 1) multiply-adds (see the controllers above; the depth without lattice leaves, with them "
           f"the worst walk and its leaf's pieces beyond one law).\n")
     print(f"| control horizon | regions | enumeration (s) | laws | tree build (CPU s) | {jobs} processes (wall s) "
-          "| depth | nodes | lattice leaves | table bytes | / formula | bound rows | C evaluate (ns) | bound kernel (ns) "
-          "| evaluate / bound |")
+          "| depth | nodes | lattice leaves | table bytes | / formula | bound rows | C evaluate (ns) "
+          "| bound kernel (ns) | evaluate / bound |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for horizon in horizons:
         data = copy.deepcopy(raw)

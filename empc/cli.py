@@ -168,9 +168,10 @@ def main(argv=None) -> int:
                       help="C real type (default: the spec's codegen.real, else double)")
     comp.add_argument("--force", action="store_true",
                       help="replace DIR/<name> even if it is not an empc output folder (its content is lost)")
-    comp.add_argument("--jobs", type=_positive_int, default=_cores(), metavar="N",
+    cores = _cores()
+    comp.add_argument("--jobs", type=_positive_int, default=cores, metavar="N",
                       help=f"processes that build the tree of a partition above 256 regions; the same tree "
-                      f"for any N (default: the {_cores()} cores available)")
+                      f"for any N (default: the {cores} cores available)")
     comp.set_defaults(run=_compile)
 
     ver = sub.add_parser("verify", help="check a generated controller against the online QP",

@@ -145,7 +145,8 @@ class LPCounter:
         if upper is not None:
             col_upper[-1] = upper
         solver = self._solver
-        if self.warm and self._matrix is not None and self._matrix.shape == A.shape and np.array_equal(self._matrix, A):
+        same = self._matrix is not None and self._matrix.shape == A.shape and np.array_equal(self._matrix, A)
+        if self.warm and same:
             solver.changeColsCost(n, np.arange(n, dtype=np.int32), np.asarray(c, float))
             solver.changeColsBounds(n, np.arange(n, dtype=np.int32), np.full(n, -highspy.kHighsInf), col_upper)
             solver.changeRowsBounds(m, np.arange(m, dtype=np.int32), lower, upper_rows)
