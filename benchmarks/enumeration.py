@@ -4,7 +4,7 @@ Run on demand::
 
     python benchmarks/enumeration.py [--set pop|cartpole|random|all] [--timeout S] [--limit N] [--only I,J]
                                      [--tools empc,ppopt_graph,...] [--samples N] [--json FILE]
-                                     [--clock wall|cpu]
+                                     [--clock wall|cpu] [--jobs N]
 
 Problem sets: ``pop``, the 100 mpQPs of the POP mpQP1 test set (``--pop FILE``, see
 benchmarks/data/README.md); ``cartpole``, ``examples/cartpole_2n.toml`` with control horizons
@@ -20,7 +20,9 @@ costs of a fresh process are not timed; an enumeration shorter than 1 s is repea
 1 s (at most 100 runs) and their mean is reported, since this machine's CPU clock advances in ticks
 of ~10 ms for a child process (a 2 ms enumeration read 0 or 10 ms). An enumeration still running
 after ``--timeout`` seconds is stopped (status ``timeout``); a process that does not answer at all is
-killed (``killed``), one that raises reports ``error``: all three count as unsolved.
+killed (``killed``), one that raises reports ``error``: all three count as unsolved. ``--jobs N`` runs
+empc on N threads (``solve_mpqp(jobs=N)``: the same partition), to be timed on the wall clock (the CPU
+clock adds up the threads).
 
 Both partitions then go through the same sampled check, :func:`empc.verify.sample_partition` (the online
 QP, clarabel, at ``--samples`` uniform theta in the box, the same theta for every tool): PPOPT's critical
@@ -166,10 +168,11 @@ def ppopt_partition(problem, solution):
 MAX_REGIONS = 10_000_000
 
 
-def enumerate_with(tool, problem):
-    """One tool's enumeration, the call the benchmark times: an empc Partition or a PPOPT Solution."""
+def enumerate_with(tool, problem, jobs=1):
+    """One tool's enumeration, the call the benchmark times: an empc Partition (on ``jobs`` threads) or a
+    PPOPT Solution."""
     if tool == "empc":
-        return solve_mpqp(problem, max_regions=MAX_REGIONS)
+        return solve_mpqp(problem, max_regions=MAX_REGIONS, jobs=jobs)
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp as ppopt_solve
 
     with one_blas_thread():
@@ -203,19 +206,19 @@ def warm_up_problem():
                 lb=-2 * np.ones(2), ub=2 * np.ones(2))
 
 
-def _child(tool, problem, timeout, samples, conn, clock):
+def _child(tool, problem, timeout, samples, conn, clock, jobs):
     os.setsid()                             # its own process group: the parent kills it with its children
     os.dup2(os.open(os.devnull, os.O_WRONLY), 1)   # PPOPT prints progress on stdout, into the tables
     timer, alarm, now = CLOCKS[clock]
     signal.signal(alarm, _alarm)
     try:
-        enumerate_with(tool, warm_up_problem())
+        enumerate_with(tool, warm_up_problem(), jobs)
         start = now()
         signal.setitimer(timer, timeout)
-        result = enumerate_with(tool, problem)
+        result = enumerate_with(tool, problem, jobs)
         runs = 1                            # a short enumeration is repeated: its mean is timed
         while runs < MAX_RUNS and (now() - start) * (runs + 1) / runs < min(REPEAT_BUDGET, 0.5 * timeout):
-            enumerate_with(tool, problem)
+            enumerate_with(tool, problem, jobs)
             runs += 1
         signal.setitimer(timer, 0)
         elapsed = (now() - start) / runs
@@ -233,9 +236,9 @@ def _child(tool, problem, timeout, samples, conn, clock):
         conn.close()
 
 
-def run_one(tool, problem, timeout, samples, clock="wall"):
+def run_one(tool, problem, timeout, samples, clock="wall", jobs=1):
     """Enumerate ``problem`` with ``tool`` in a forked child with a ``timeout`` (s) on ``clock``
-    (:data:`CLOCKS`).
+    (:data:`CLOCKS`), empc on ``jobs`` threads.
 
     Returns a dict: status (done, timeout, error, killed), time (s, the enumeration alone), regions,
     feasible, mismatches, max_error (the sampled check, relative to max(1, |z_QP|)), solved (done, checked, 0 mismatches, error
@@ -243,7 +246,7 @@ def run_one(tool, problem, timeout, samples, clock="wall"):
     """
     context = multiprocessing.get_context("fork")
     receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_child, args=(tool, problem, timeout, samples, sender, clock))
+    child = context.Process(target=_child, args=(tool, problem, timeout, samples, sender, clock, jobs))
     child.start()
     sender.close()
     record = {"status": "killed", "time": None, "regions": None}
@@ -431,6 +434,8 @@ def main():
     parser.add_argument("--samples", type=int, default=500, help="theta of the sampled check")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                         help="time (and time out) the enumeration on the wall clock or the child's CPU time")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="empc's threads (solve_mpqp(jobs=)); time them on the wall clock")
     parser.add_argument("--pop", type=Path, default=POP_FILE, help="the POP mpQP1 JSON file")
     parser.add_argument("--json", type=Path, help="also write every record to this file")
     args = parser.parse_args()
@@ -445,6 +450,7 @@ def main():
     print(f"# mpQP enumeration: {', '.join(tools)}\n")
     print(f"- machine: {machine()}; load average {os.getloadavg()[0]:.2f} at start")
     print(f"- {versions(tools)}; Python {platform.python_version()}")
+    print(f"- empc on {args.jobs} thread{'s' if args.jobs > 1 else ''} (--jobs)")
     print(f"- timeout {args.timeout:g} s ({args.clock} clock) per tool and problem; sampled check at {args.samples} theta, "
           f"solved = 0 mismatches and max |z - z_QP| <= {MAX_ERROR:g} max(1, |z_QP|)")
     if any(t.startswith("ppopt") for t in tools):
@@ -460,7 +466,8 @@ def main():
                 break
             if args.only is not None and i not in args.only:
                 continue
-            records = {tool: run_one(tool, problem, args.timeout, args.samples, args.clock) for tool in tools}
+            records = {tool: run_one(tool, problem, args.timeout, args.samples, args.clock, args.jobs)
+                       for tool in tools}
             rows.append({"label": label, "n_z": problem.n_z, "m": problem.n_constraints,
                          "n_theta": problem.n_theta, "records": records})
             print(f"  {label}: " + "; ".join(f"{t} {cell(r)}" for t, r in records.items()),

@@ -170,8 +170,9 @@ def main(argv=None) -> int:
                       help="replace DIR/<name> even if it is not an empc output folder (its content is lost)")
     cores = _cores()
     comp.add_argument("--jobs", type=_positive_int, default=cores, metavar="N",
-                      help=f"processes that build the tree of a partition above 256 regions; the same tree "
-                      f"for any N (default: the {cores} cores available)")
+                      help=f"threads that compute the critical regions and processes that build the tree of "
+                      f"a partition above 256 regions; the same files for any N (default: the {cores} cores "
+                      f"available)")
     comp.set_defaults(run=_compile)
 
     ver = sub.add_parser("verify", help="check a generated controller against the online QP",

@@ -67,9 +67,10 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         Replace an existing ``out_dir/<name>`` folder even if it is not an empc output folder
         (never a file or a symbolic link).
     jobs : int
-        Processes that build the tree (:func:`empc.tree.build_tree`: above 256 regions, in worker
-        processes, so a script calling this with jobs > 1 needs the ``if __name__ == "__main__":``
-        guard); the same files for any number.
+        Threads that compute the critical regions (:func:`empc.solve_mpqp`) and processes that build
+        the tree (:func:`empc.tree.build_tree`: above 256 regions, in worker processes, so a script
+        calling this with jobs > 1 needs the ``if __name__ == "__main__":`` guard); the same files for
+        any number.
 
     Returns
     -------
@@ -100,7 +101,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         problem = build_mpqp(spec)
         kf = kalman_filter(spec)                # before the enumeration: a bad estimator fails fast
         with _budget(spec, "explicit.max_regions"), _infeasible(spec, problem):
-            partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions, progress=progress)
+            partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions, progress=progress, jobs=jobs)
         coverage = certify_coverage(partition)
         with _budget(spec, "codegen.max_table_bytes"):
             tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,

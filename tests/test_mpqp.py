@@ -3,6 +3,7 @@
 import collections
 import itertools
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -405,25 +406,59 @@ def test_compiled_exploration_is_the_python_one(case, monkeypatch):
     assert_matches_online(compiled)
 
 
+def _threads():
+    return len(os.listdir("/proc/self/task"))
+
+
+THREAD_CASES = dict(EXPLORATION_CASES, pop_mpqp1_088=pop_problem(87))
+
+
+@pytest.mark.parametrize("case", sorted(THREAD_CASES))
+def test_worker_threads_give_the_same_partition(case):
+    """solve_mpqp(jobs=N): worker threads compute regions ahead of the exploration's loop, and the
+    partition is bitwise the one of one thread (regions in order, facets, laws, balls, neighbours,
+    feasible set, and every count). pop_mpqp1_088 (5 parameters, 62,318 regions) has facets covered
+    point-wise and exchanges with several pieces; the threads end with the enumeration."""
+    problem = THREAD_CASES[case]
+    one = solve_mpqp(problem)
+    before = _threads()
+    for jobs in (2, 3):
+        more = solve_mpqp(problem, jobs=jobs)
+        assert [r.active for r in more] == [r.active for r in one] and len(one) > 1
+        for a, b in zip(more, one):
+            for field in ("E", "e", "K", "k", "center"):
+                assert np.array_equal(getattr(a, field), getattr(b, field)), (jobs, a.active, field)
+            assert a.radius == b.radius and a.neighbours == b.neighbours, (jobs, a.active)
+        for a, b in zip(more.feasible_set, one.feasible_set):
+            assert np.array_equal(a, b)
+        assert {k: v for k, v in more.stats.items() if k != "time"} == \
+            {k: v for k, v in one.stats.items() if k != "time"}
+        assert _threads() == before
+    assert_matches_online(one, samples=500)
+
+
 def test_compiled_exploration_raises_what_stops_it(monkeypatch):
     """More regions than max_regions stop the C exploration with BudgetError; an exception in a Python
     callback stops it and is raised from solve_mpqp (the C's state is dropped with it), also one raised
     before the callback's own handler (ctypes then hands the C a void value and the exception to
-    sys.unraisablehook)."""
+    sys.unraisablehook). With worker threads too, which end with it."""
     problem = pop_problem(16)
-    with pytest.raises(BudgetError, match="max_regions = 100"):
-        solve_mpqp(problem, max_regions=100)
+    before = _threads()
+    for jobs in (1, 2):
+        with pytest.raises(BudgetError, match="max_regions = 100"):
+            solve_mpqp(problem, max_regions=100, jobs=jobs)
 
     def broken(self, *args):
         raise RuntimeError("a callback's error")
 
-    for name, guarded in itertools.product(CALLBACKS, (True, False)):
+    for name, guarded, jobs in itertools.product(CALLBACKS, (True, False), (1, 2)):
         with monkeypatch.context() as patch:
             patch.setattr(solver._CompiledEnumerator, name, broken)
             if not guarded:       # raised past the guard, as a signal's handler raises at a callback's start
                 patch.setattr(Explorer, "_guard", lambda self, call: call)
             with pytest.raises(RuntimeError, match="a callback's error"):
-                solve_mpqp(problem)
+                solve_mpqp(problem, jobs=jobs)
+    assert _threads() == before            # the worker threads joined on every way out
     assert len(solve_mpqp(problem)) == 4142
 
 

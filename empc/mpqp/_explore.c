@@ -6,7 +6,17 @@
  * Python through callbacks: a region whose Chebyshev ball or minimal form critical_region leaves
  * (finish), a facet covered point by point (cover), and an exchange's piece of a facet that
  * exchange_pieces leaves (width); when one raises, the Python sets failed and the C returns
- * CALLBACK_FAILED. Loaded with ctypes by empc/mpqp/kernel.py. */
+ * CALLBACK_FAILED. Loaded with ctypes by empc/mpqp/kernel.py.
+ *
+ * Worker threads (threads > 1 in ex_new) compute critical regions ahead of the loop: before region r
+ * is crossed, the sets one step across the unresolved facets of the regions found after it (a dual
+ * facet's set less i, a primal facet's single exchange) are queued, and a worker computes each into its
+ * own task. The loop's compute takes a task's result in place of calling critical_region (a function of
+ * the set alone), so the regions, their order and every count are those of one thread; the loop alone
+ * changes the explorer's state. */
+#if !defined(_WIN32) && !defined(_POSIX_C_SOURCE)
+#define _POSIX_C_SOURCE 200809L      /* pthread_sigmask and sched_yield under -std=c11 */
+#endif
 #include <limits.h>
 #include <math.h>
 #include <stdint.h>
@@ -14,6 +24,14 @@
 #include <string.h>
 
 #include "_lp.h"
+
+#if !defined(_WIN32) && !defined(__STDC_NO_ATOMICS__)
+#define THREADS 1
+#include <pthread.h>
+#include <sched.h>
+#include <signal.h>
+#include <stdatomic.h>
+#endif
 
 #define OUT_OF_MEMORY (-2)
 #define OVER_BUDGET (-3)         /* more than max_regions regions */
@@ -27,6 +45,8 @@ typedef struct {
     char *data;
     int n, cap;           /* elements used, allocated */
 } Pool;
+
+typedef struct Workers Workers;
 
 /* The pools, read by the Python (kernel.py mirrors this struct's head up to failed). Per stored region
  * (id): its active set's size and offset in keys, its facets' count and offset in the facet pools, the
@@ -50,6 +70,8 @@ typedef struct {
     Pool masks, entry_id, entry_found;    /* the hash table's entries: active set, stored id (-1 rejected), found */
     int *slot, slots;                     /* entry + 1 by hash, 0 empty; slots a power of 2 */
     uint64_t *mask;                       /* scratch */
+    Workers *workers;                     /* NULL: one thread */
+    int ahead;                            /* the next found region whose facets' sets are to be queued */
 } Explorer;
 
 #define AT(pool, type) ((type *)(pool).data)
@@ -169,6 +191,178 @@ int ex_store(Explorer *X, const int *key, int k, int nf, const double *G, const 
     return id;
 }
 
+#ifdef THREADS
+/* A Region with its own buffers (sized as empc.mpqp.kernel.RegionKernel's), or 0 out of memory. */
+static int region_new(const Problem *pb, Region *out)
+{
+    const size_t m = (size_t)pb->m, nv = (size_t)pb->nv, n = (size_t)pb->n, P = m + 2 * n;
+    const size_t reals = 2 * nv * nv + nv * (n + 1) + nv * n + nv + 2 * P * n + 3 * P + n + P * nv +
+                         (size_t)region_work(pb->m, pb->nv, pb->n);
+    const size_t ints = 2 * (P + 1) + 4 * P + 4 * P;
+    memset(out, 0, sizeof(Region));
+    double *d = malloc(reals * sizeof(double));
+    int *i = malloc(ints * sizeof(int));
+    unsigned char *u = malloc(2 * P);
+    if (d == NULL || i == NULL || u == NULL) {
+        free(d), free(i), free(u);
+        return 0;
+    }
+    out->Qt = d, out->W = d + nv * nv, out->lam = out->W + nv * nv, out->Kz = out->lam + nv * (n + 1);
+    out->kz = out->Kz + nv * n, out->G = out->kz + nv, out->g = out->G + P * n, out->center = out->g + P;
+    out->bound = out->center + n, out->Gf = out->bound + P, out->gf = out->Gf + P * n, out->alpha = out->gf + P;
+    out->work = out->alpha + P * nv;
+    out->start = i, out->kind = i + P + 1, out->index = out->kind + P, out->fstart = out->index + P;
+    out->fkind = out->fstart + P + 1, out->findex = out->fkind + P, out->iwork = out->findex + P;
+    out->keep = u, out->outside = u + P;
+    return 1;
+}
+
+static void region_free(Region *out)
+{
+    free(out->Qt), free(out->start), free(out->keep);
+}
+
+/* A task's life: queued by the loop, claimed (by a worker, or cancelled by the loop back to free), done
+ * by the worker, taken by the loop (free). */
+enum { TASK_FREE, TASK_QUEUED, TASK_CLAIMED, TASK_DONE };
+
+typedef struct {
+    Region out;
+    int key[MAX_N + 1], k, region, seq, status;   /* the set, the found region that queued it, when, result */
+    uint64_t *mask;                               /* the set as a bitmask (words of the explorer) */
+    atomic_int state;
+} Task;
+
+#define TASKS_PER_WORKER 16      /* 64 gave the same times on pop_mpqp1_061 and _088 */
+
+struct Workers {
+    const Problem *pb;
+    Task *tasks;
+    int count, stop, threads, queued;     /* tasks; queued: the number of the last task queued */
+    uint64_t *masks;
+    pthread_t *thread;
+    pthread_mutex_t lock;                 /* for wake */
+    pthread_cond_t wake;
+};
+
+/* A worker takes the task queued last (furthest ahead of the loop, which computes the nearer ones
+ * itself when it reaches them first: taking the first instead, a worker was often on the one the loop
+ * came to wait for, and pop_mpqp1_088 took as long as on one thread). */
+static void *work(void *arg)
+{
+    Workers *P = arg;
+    for (;;) {
+        int best = -1;
+        pthread_mutex_lock(&P->lock);
+        while (!P->stop) {
+            for (int t = 0; t < P->count; t++)
+                if (atomic_load(&P->tasks[t].state) == TASK_QUEUED &&
+                    (best < 0 || P->tasks[t].seq > P->tasks[best].seq))
+                    best = t;
+            if (best >= 0) break;
+            pthread_cond_wait(&P->wake, &P->lock);
+        }
+        pthread_mutex_unlock(&P->lock);
+        if (best < 0) return NULL;
+        Task *t = &P->tasks[best];
+        int queued = TASK_QUEUED;
+        if (!atomic_compare_exchange_strong(&t->state, &queued, TASK_CLAIMED)) continue;    /* cancelled */
+        t->status = critical_region(P->pb, t->key, t->k, &t->out);
+        atomic_store(&t->state, TASK_DONE);
+    }
+}
+
+static void workers_free(Workers *P)
+{
+    if (P == NULL) return;
+    pthread_mutex_lock(&P->lock);
+    P->stop = 1;
+    pthread_cond_broadcast(&P->wake);
+    pthread_mutex_unlock(&P->lock);
+    for (int w = 0; w < P->threads; w++) pthread_join(P->thread[w], NULL);
+    for (int t = 0; t < P->count; t++) region_free(&P->tasks[t].out);
+    pthread_mutex_destroy(&P->lock);
+    pthread_cond_destroy(&P->wake);
+    free(P->tasks), free(P->thread), free(P->masks), free(P);
+}
+
+/* threads worker threads (signals blocked: the Python's handlers run on the main thread), or NULL */
+static Workers *workers_new(const Problem *pb, int threads, int words)
+{
+    Workers *P = calloc(1, sizeof(Workers));
+    if (P == NULL) return NULL;
+    P->pb = pb, P->count = TASKS_PER_WORKER * threads;
+    P->tasks = calloc((size_t)P->count, sizeof(Task));
+    P->thread = malloc((size_t)threads * sizeof(pthread_t));
+    P->masks = calloc((size_t)P->count * (size_t)words, sizeof(uint64_t));
+    if (P->tasks == NULL || P->thread == NULL || P->masks == NULL || pthread_mutex_init(&P->lock, NULL)) {
+        free(P->tasks), free(P->thread), free(P->masks), free(P);
+        return NULL;
+    }
+    pthread_cond_init(&P->wake, NULL);
+    int ok = 1;
+    for (int t = 0; t < P->count; t++) {
+        atomic_init(&P->tasks[t].state, TASK_FREE);
+        P->tasks[t].mask = P->masks + (size_t)t * words;
+        ok = ok && region_new(pb, &P->tasks[t].out);
+    }
+    sigset_t all, previous;
+    sigfillset(&all);
+    pthread_sigmask(SIG_BLOCK, &all, &previous);
+    for (; ok && P->threads < threads; P->threads++) ok = !pthread_create(&P->thread[P->threads], NULL, work, P);
+    pthread_sigmask(SIG_SETMASK, &previous, NULL);
+    if (!ok) {
+        workers_free(P);
+        return NULL;
+    }
+    return P;
+}
+
+/* The task computing the set of mask, done (the loop takes its result, then frees it), or -1: none, or
+ * one not started (cancelled: the loop computes the set itself). A task under way is waited for. */
+static int task_done(const Explorer *X, const uint64_t *mask)
+{
+    Workers *P = X->workers;
+    for (int t = 0; t < P->count; t++) {
+        Task *task = &P->tasks[t];
+        int state = atomic_load(&task->state);
+        if (state == TASK_FREE || memcmp(task->mask, mask, (size_t)X->words * sizeof(uint64_t))) continue;
+        if (state == TASK_QUEUED && atomic_compare_exchange_strong(&task->state, &state, TASK_FREE)) return -1;
+        while (atomic_load(&task->state) != TASK_DONE) sched_yield();
+        return t;
+    }
+    return -1;
+}
+
+static int queued_already(const Explorer *X, const uint64_t *mask)
+{
+    const Workers *P = X->workers;
+    for (int t = 0; t < P->count; t++)
+        if (atomic_load(&P->tasks[t].state) != TASK_FREE &&
+            !memcmp(P->tasks[t].mask, mask, (size_t)X->words * sizeof(uint64_t)))
+            return 1;
+    return 0;
+}
+
+/* a free task (the tasks of regions crossed before region r freed first), or -1 */
+static int task_free(const Explorer *X, int r)
+{
+    Workers *P = X->workers;
+    int free_task = -1;
+    for (int t = 0; t < P->count; t++) {
+        Task *task = &P->tasks[t];
+        int state = atomic_load(&task->state);
+        if (task->region < r && state == TASK_QUEUED &&
+            atomic_compare_exchange_strong(&task->state, &state, TASK_FREE))
+            state = TASK_FREE;
+        if (task->region < r && state == TASK_DONE) atomic_store(&task->state, state = TASK_FREE);
+        if (state == TASK_FREE && free_task < 0) free_task = t;
+    }
+    return free_task;
+}
+
+#endif
+
 /* The stored id of the region of a sorted active set (_Enumerator.region): critical_region, an
  * identically zero multiplier dropped and the rest tried again, what it leaves finished by the Python.
  * -1 when there is none (the sets that fail are entered as rejected), < -1 on error. A set met on the
@@ -182,8 +376,18 @@ static int compute(Explorer *X, const int *key, int k)
         to_mask(X, set, k, X->mask);
         int e = find(X, X->mask);
         if (e >= 0) return AT(X->entry_id, int)[e];
-        int status = critical_region(X->pb, set, k, X->out), id;
-        X->lps += X->out->lps;
+        const Region *o = X->out;
+        int status = -1, id;
+#ifdef THREADS
+        int t = X->workers ? task_done(X, X->mask) : -1;
+        Task *task = t < 0 ? NULL : &X->workers->tasks[t];
+        if (task && (task->status == REGION_OK || task->status == REGION_REJECTED))
+            status = task->status, o = &task->out;      /* the others need X->out: for the Python */
+        else if (task)
+            atomic_store(&task->state, TASK_FREE);
+#endif
+        if (status < 0) status = critical_region(X->pb, set, k, X->out);
+        X->lps += o->lps;
         if (status == REGION_WEAK) {
             int j = 0;
             for (int i = 0; i < k; i++)
@@ -192,12 +396,17 @@ static int compute(Explorer *X, const int *key, int k)
             continue;
         }
         if (status == REGION_OK) {
-            const Region *o = X->out;
             id = ex_store(X, set, k, o->facets, o->Gf, o->gf, o->fstart, o->fkind, o->findex, o->outside, o->alpha,
                           o->lam, o->center, o->radius, o->Kz, o->kz);
+#ifdef THREADS
+            if (o != X->out) atomic_store(&task->state, TASK_FREE);
+#endif
             if (id < 0) return OUT_OF_MEMORY;
             return id;
         }
+#ifdef THREADS
+        if (o != X->out) atomic_store(&task->state, TASK_FREE);
+#endif
         id = status == REGION_REJECTED ? -1 : X->finish(set, k, status);
         if (X->failed) return CALLBACK_FAILED;
         if (id == -1) {
@@ -354,6 +563,42 @@ static int reverse(Explorer *X, int r, int id, int back)
     return 0;
 }
 
+#ifdef THREADS
+/* Queues the sets one step across the unresolved facets of the found regions from X->ahead on, before
+ * found region r is crossed, while tasks are free. */
+static void queue_ahead(Explorer *X, int r)
+{
+    Workers *P = X->workers;
+    X->ahead = X->ahead > r ? X->ahead : r;
+    for (; X->ahead < X->order.n; X->ahead++) {
+        const int id = AT(X->order, int)[X->ahead], k = AT(X->k, int)[id];
+        const int *act = AT(X->keys, int) + AT(X->key_at, int)[id];
+        for (int f = 0; f < AT(X->nf, int)[id]; f++) {
+            const int q = AT(X->facet_at, int)[id] + f, tag = AT(X->tag_at, int)[q];
+            if (AT(X->nb_n, int)[q] || AT(X->tag_n, int)[q] != 1 || AT(X->tkind, int)[tag] == KIND_BOX) continue;
+            int keys[MAX_N][MAX_N + 1], leave[MAX_N], size, count = 1;
+            if (AT(X->tkind, int)[tag] == KIND_DUAL)
+                size = step(act, k, AT(X->tindex, int)[tag], -1, keys[0]);
+            else
+                count = steps(X, id, f, keys, leave, &size);
+            if (count != 1 || size > X->pb->nv) continue;
+            to_mask(X, keys[0], size, X->mask);
+            if (find(X, X->mask) >= 0 || queued_already(X, X->mask)) continue;
+            int t = task_free(X, r);
+            if (t < 0) return;                              /* this region's other facets: next time */
+            Task *task = &P->tasks[t];
+            pthread_mutex_lock(&P->lock);              /* a worker reads seq of the tasks queued */
+            memcpy(task->key, keys[0], (size_t)size * sizeof(int));
+            memcpy(task->mask, X->mask, (size_t)X->words * sizeof(uint64_t));
+            task->k = size, task->region = X->ahead, task->seq = ++P->queued;
+            atomic_store(&task->state, TASK_QUEUED);
+            pthread_cond_signal(&P->wake);
+            pthread_mutex_unlock(&P->lock);
+        }
+    }
+}
+#endif
+
 /* cross: the neighbours across facet f of found region r, into X->list (none: Theta_f's boundary) */
 static int cross(Explorer *X, int r, int f)
 {
@@ -436,6 +681,9 @@ int ex_explore(Explorer *X, int budget)
 {
     for (; X->head < X->order.n && budget > 0; budget--) {
         int r = X->head++;
+#ifdef THREADS
+        if (X->workers) queue_ahead(X, r);
+#endif
         for (int f = 0; f < AT(X->nf, int)[AT(X->order, int)[r]]; f++) {
             if (AT(X->nb_n, int)[AT(X->facet_at, int)[AT(X->order, int)[r]] + f]) continue;
             int status = cross(X, r, f);
@@ -450,8 +698,10 @@ int ex_explore(Explorer *X, int budget)
     return X->head >= X->order.n;
 }
 
+/* An explorer; threads - 1 worker threads beside the loop (where the C has threads; without, or when
+ * they cannot start, the loop computes every region itself: the same regions). */
 Explorer *ex_new(const Problem *pb, Region *out, int max_regions, double margin, double close, Finish finish,
-                 Cover cover, Width width)
+                 Cover cover, Width width, int threads)
 {
     Explorer *X = calloc(1, sizeof(Explorer));
     if (X == NULL) return NULL;
@@ -467,12 +717,20 @@ Explorer *ex_new(const Problem *pb, Region *out, int max_regions, double margin,
         free(X);
         return NULL;
     }
+#ifdef THREADS
+    if (threads > 1) X->workers = workers_new(pb, threads - 1, X->words);
+#else
+    (void)threads;
+#endif
     return X;
 }
 
 void ex_free(Explorer *X)
 {
     if (X == NULL) return;
+#ifdef THREADS
+    workers_free(X->workers);
+#endif
     Pool *pools[] = {&X->k, &X->nf, &X->key_at, &X->facet_at, &X->lam_at, &X->alpha_at, &X->radius, &X->center,
                      &X->Kz, &X->kz, &X->keys, &X->G, &X->g, &X->outside, &X->tag_n, &X->tag_at, &X->nb_n,
                      &X->nb_at, &X->tkind, &X->tindex, &X->lam, &X->alpha, &X->nbs, &X->order, &X->boundary,

@@ -35,6 +35,7 @@ typedef struct {
 } Region;
 
 int critical_region(const Problem *pb, const int *key, int k, Region *out);
+int region_work(int m, int nv, int n);
 int exchange_pieces(int m, int n, const double *G, const double *g, int f, const double *center, int p,
                     const double *ratios, const unsigned char *skip, double margin, double zero_row,
                     double redundancy, double feasibility, double min_radius, unsigned char *keep);

@@ -182,7 +182,7 @@ _FINISH = ctypes.CFUNCTYPE(_INT, ctypes.POINTER(_INT), _INT, _INT)
 _COVER = ctypes.CFUNCTYPE(None, _INT, _INT)
 _WIDTH = ctypes.CFUNCTYPE(_INT, _INT, _INT, _INT, ctypes.POINTER(_DOUBLE), _INT)
 _EXPLORER_FUNCTIONS = [
-    ("ex_new", _POINTER, [_POINTER, _POINTER, _INT, _DOUBLE, _DOUBLE, _FINISH, _COVER, _WIDTH]),
+    ("ex_new", _POINTER, [_POINTER, _POINTER, _INT, _DOUBLE, _DOUBLE, _FINISH, _COVER, _WIDTH, _INT]),
     ("ex_free", None, [_POINTER]),
     ("ex_lookup", _INT, [_POINTER, _POINTER, _INT]),
     ("ex_add", _INT, [_POINTER, _INT]),
@@ -227,10 +227,11 @@ class Explorer:
     :meth:`store`, or -1 for none), ``cover(r, f)`` (the regions found across facet f of found region r,
     pushed with :meth:`push`) and ``width(id, f, ratios, k)`` (whether exchange k's piece holds a ball).
     An exception in a callback stops the C and is raised from the call that started it;
-    ``over_budget()`` makes the error for more than ``max_regions`` regions."""
+    ``over_budget()`` makes the error for more than ``max_regions`` regions. With ``threads`` > 1 the C
+    runs threads - 1 worker threads computing regions ahead of the loop (the same regions)."""
 
     def __init__(self, kernel: Kernel, region: RegionKernel, max_regions, margin, close, finish, cover, width,
-                 over_budget):
+                 over_budget, threads=1):
         self._lib, self._over_budget, self._error = kernel.lib, over_budget, None
         self.n, self.nv = region.n, region.nv
         self._region = region                    # its buffers and problem, which the C reads
@@ -240,7 +241,7 @@ class Explorer:
                              id, f, np.ctypeslib.as_array(ratios, (p * n1,)).reshape(p, n1).copy(), k))))
         self._callbacks = tuple(kind(call) for kind, call in zip((_FINISH, _COVER, _WIDTH), self._guarded))
         self._x = self._lib.ex_new(ctypes.addressof(region.problem), ctypes.addressof(region.out), max_regions,
-                                   margin, close, *self._callbacks)
+                                   margin, close, *self._callbacks, threads)
         if not self._x:
             raise MemoryError("the kernel's explorer")
         self.state = ctypes.cast(self._x, ctypes.POINTER(_ExplorerState)).contents

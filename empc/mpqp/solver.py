@@ -653,10 +653,10 @@ class _CompiledEnumerator(_Enumerator):
     26 facing tests per region). The C calls back here for a region whose ball or minimal form the
     kernel leaves, a facet covered point-wise and an exchange's piece it leaves: a few in 10^3."""
 
-    def __init__(self, problem: MPQP, max_regions, progress):
+    def __init__(self, problem: MPQP, max_regions, progress, jobs=1):
         super().__init__(problem, max_regions, progress)
         self.explorer = Explorer(polytope.KERNEL, self.kernel, max_regions, WINNER_MARGIN, SAME_CLOSE,
-                                 self._finish, self._cover, self._width, self._over_budget)
+                                 self._finish, self._cover, self._width, self._over_budget, threads=jobs)
         self._stored: dict[int, StoredRegion] = {}
 
     def _known_or_new(self, key):
@@ -775,7 +775,7 @@ def _to_theta(G, g, c, s):
     return E / norms[:, None], e / norms
 
 
-def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> Partition:
+def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None, jobs: int = 1) -> Partition:
     """Explicit solution of an mpQP: its critical regions over the feasible part of the box.
 
     Parameters
@@ -786,6 +786,9 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
     progress : callable or True, optional
         Called about once a second with a dict (regions, frontier, lps, elapsed); True prints a line
         to stderr.
+    jobs : int
+        Threads computing critical regions (the compiled exploration's worker threads, ahead of its
+        loop; the Python exploration uses one). The partition is the same for any number.
 
     Returns
     -------
@@ -793,11 +796,14 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None) -> P
         Regions in minimal form with laws, active sets and neighbours; ``stats`` holds regions, LPs,
         QPs, LPs decided by HiGHS (exact_lps), facets resolved point-wise, and the time in seconds.
     """
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
     if progress is True:
         progress = _print_progress
     with one_blas_thread(), _without_cyclic_gc():
         compiled = COMPILED_EXPLORATION and _kernel_fits(problem)
-        enumerator = (_CompiledEnumerator if compiled else _Enumerator)(problem, max_regions, progress)
+        enumerator = (_CompiledEnumerator(problem, max_regions, progress, jobs) if compiled else
+                      _Enumerator(problem, max_regions, progress))
         try:
             return enumerator.partition(enumerator.run())
         finally:
