@@ -408,10 +408,10 @@ def test_number_formats():
 
 def test_compile_is_deterministic_and_reproduces_generated(tmp_path, cartpole):
     """empc.compile from the spec file gives the same bytes as the fixture's own pipeline run and as the
-    committed generated/ folders."""
+    committed generated/ folders; cartpole_1n's with two jobs (the enumerator's worker thread)."""
     for name in EXAMPLES:
         spec = load_spec(ROOT / "examples" / f"{name}.toml")
-        folder = empc.compile(spec, tmp_path)
+        folder = empc.compile(spec, tmp_path, jobs=2 if name == "cartpole_1n" else 1)
         assert folder == tmp_path / name
         committed = ROOT / "generated" / name
         files = sorted(p.name for p in folder.iterdir())

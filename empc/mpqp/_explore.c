@@ -309,7 +309,10 @@ static Workers *workers_new(const Problem *pb, int threads, int words)
     sigset_t all, previous;
     sigfillset(&all);
     pthread_sigmask(SIG_BLOCK, &all, &previous);
-    for (; ok && P->threads < threads; P->threads++) ok = !pthread_create(&P->thread[P->threads], NULL, work, P);
+    while (ok && P->threads < threads) {
+        ok = !pthread_create(&P->thread[P->threads], NULL, work, P);
+        P->threads += ok;
+    }
     pthread_sigmask(SIG_SETMASK, &previous, NULL);
     if (!ok) {
         workers_free(P);
