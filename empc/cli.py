@@ -25,7 +25,7 @@ def _solve(args) -> int:
     print(f"{spec.name}: mpQP with {problem.n_z} variables, {problem.n_constraints} constraints, "
           f"{problem.n_theta} parameters ({', '.join(problem.theta_names)}); "
           f"cond(H) = {problem.condition_number:.3g}")
-    partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions, progress=True)
+    partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions, progress=True, jobs=args.jobs)
     s = partition.stats
     print(f"{s['regions']} critical regions in {s['time']:.2f} s ({s['lps']} LPs, {s['qps']} QPs, "
           f"{s['fallback_facets']} facets resolved point-wise, {s['unresolved_pieces']} unresolved)")
@@ -150,6 +150,10 @@ def main(argv=None) -> int:
     solve.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
     solve.add_argument("--tolerance", type=float, default=tol.VERIFY,
                        help=f"largest accepted |z - z_online| (default {tol.VERIFY:g})")
+    cores = _cores()
+    solve.add_argument("--jobs", type=_positive_int, default=cores, metavar="N",
+                       help=f"threads that compute the critical regions; the same partition for any N "
+                       f"(default: the {cores} cores available)")
     solve.set_defaults(run=_solve)
 
     comp = sub.add_parser("compile", help="generate the explicit controller (Python and C) from a spec",
@@ -168,7 +172,6 @@ def main(argv=None) -> int:
                       help="C real type (default: the spec's codegen.real, else double)")
     comp.add_argument("--force", action="store_true",
                       help="replace DIR/<name> even if it is not an empc output folder (its content is lost)")
-    cores = _cores()
     comp.add_argument("--jobs", type=_positive_int, default=cores, metavar="N",
                       help=f"threads that compute the critical regions and processes that build the tree of "
                       f"a partition above 256 regions; the same files for any N (default: the {cores} cores "

@@ -1,6 +1,7 @@
 """The empc command line: compile, verify, info; errors as one line and exit status 2."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -177,6 +178,17 @@ def test_module_entry_point_is_guarded():
     result = subprocess.run([sys.executable, "-c", "import empc.__main__"], capture_output=True, text=True,
                             check=False)
     assert (result.returncode, result.stdout, result.stderr) == (0, "", "")
+
+
+def test_solve_on_one_and_two_threads(spec_file, capsys):
+    """empc solve: the partition checked against the QP; --jobs 2 reports the same regions and counts."""
+    reports = []
+    for jobs in (1, 2):
+        status, out, err = run(capsys, "solve", spec_file, "--samples", 300, "--jobs", jobs)
+        assert status == 0, out + err
+        assert "300 theta" in out and " 0 where feasibility and location disagree" in out
+        reports.append(re.sub(r" in [0-9.]+ s ", " ", out))
+    assert reports[0] == reports[1] and "critical regions (" in reports[0]
 
 
 def test_compile_jobs_must_be_positive(tmp_path, spec_file, capsys):

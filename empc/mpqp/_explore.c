@@ -10,8 +10,8 @@
  *
  * Worker threads (threads > 1 in ex_new) compute critical regions ahead of the loop: before region r
  * is crossed, the sets one step across the unresolved facets of the regions found after it (a dual
- * facet's set less i, a primal facet's single exchange) are queued, and a worker computes each into its
- * own task. The loop's compute takes a task's result in place of calling critical_region (a function of
+ * facet's set less i, a primal facet's exchange, or of several the one the ratio test picks at the
+ * region's centre) are queued, and a worker computes each into its own task. The loop's compute takes a task's result in place of calling critical_region (a function of
  * the set alone), so the regions, their order and every count are those of one thread; the loop alone
  * changes the explorer's state. */
 #if !defined(_WIN32) && !defined(_POSIX_C_SOURCE)
@@ -568,10 +568,14 @@ static int reverse(Explorer *X, int r, int id, int back)
 
 #ifdef THREADS
 /* Queues the sets one step across the unresolved facets of the found regions from X->ahead on, before
- * found region r is crossed, while tasks are free. */
+ * found region r is crossed, while tasks are free. Of a facet's several exchanges only the one that
+ * wins the ratio test at the region's centre (queuing all of them wasted 1.2 sets a set used, and was
+ * slower on pop_mpqp1_088 and _024; this one: pop_mpqp1_024 74.2 -> 70.3 s, _061 6.4 -> 5.8 s on two
+ * threads). */
 static void queue_ahead(Explorer *X, int r)
 {
     Workers *P = X->workers;
+    const int n = X->pb->n;
     X->ahead = X->ahead > r ? X->ahead : r;
     for (; X->ahead < X->order.n; X->ahead++) {
         const int id = AT(X->order, int)[X->ahead], k = AT(X->k, int)[id];
@@ -584,7 +588,22 @@ static void queue_ahead(Explorer *X, int r)
                 size = step(act, k, AT(X->tindex, int)[tag], -1, keys[0]);
             else
                 count = steps(X, id, f, keys, leave, &size);
-            if (count != 1 || size > X->pb->nv) continue;
+            if (count == BOUNDARY || size > X->pb->nv) continue;
+            if (count > 1) {     /* several exchanges: the one the dual ratio test picks at the centre */
+                const double *lam = AT(X->lam, double) + AT(X->lam_at, int)[id];
+                const double *alpha = AT(X->alpha, double) + AT(X->alpha_at, int)[id] + (size_t)f * k;
+                const double *c = AT(X->center, double) + (size_t)id * n;
+                double least = INFINITY;
+                int win = 0;
+                for (int p = 0; p < count; p++) {
+                    const double *l = lam + leave[p] * (n + 1);
+                    double ratio = l[0];
+                    for (int j = 0; j < n; j++) ratio += l[j + 1] * c[j];
+                    ratio /= alpha[leave[p]];
+                    if (ratio < least) least = ratio, win = p;
+                }
+                memmove(keys[0], keys[win], sizeof(keys[0]));
+            }
             to_mask(X, keys[0], size, X->mask);
             if (find(X, X->mask) >= 0 || queued_already(X, X->mask)) continue;
             int t = task_free(X, r);
