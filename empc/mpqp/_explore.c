@@ -192,34 +192,43 @@ int ex_store(Explorer *X, const int *key, int k, int nf, const double *G, const 
 }
 
 #ifdef THREADS
-/* A Region with its own buffers (sized as empc.mpqp.kernel.RegionKernel's), or 0 out of memory. */
-static int region_new(const Problem *pb, Region *out)
+/* A Region's buffers (sized as empc.mpqp.kernel.RegionKernel's): what critical_region returns (the law,
+ * multipliers, ball and facets: a task's) or what it works in (a worker's); 0 out of memory. */
+enum { RESULT, SCRATCH };
+
+static int region_new(const Problem *pb, Region *out, int part)
 {
     const size_t m = (size_t)pb->m, nv = (size_t)pb->nv, n = (size_t)pb->n, P = m + 2 * n;
-    const size_t reals = 2 * nv * nv + nv * (n + 1) + nv * n + nv + 2 * P * n + 3 * P + n + P * nv +
-                         (size_t)region_work(pb->m, pb->nv, pb->n);
-    const size_t ints = 2 * (P + 1) + 4 * P + 4 * P;
-    memset(out, 0, sizeof(Region));
+    const size_t reals = part == RESULT ? nv * (n + 1) + nv * n + nv + n + P * n + P + P * nv
+                                        : 2 * nv * nv + P * n + 2 * P + (size_t)region_work(pb->m, pb->nv, pb->n);
+    const size_t ints = part == RESULT ? 3 * P + 1 : 3 * P + 1 + 4 * P;
     double *d = malloc(reals * sizeof(double));
     int *i = malloc(ints * sizeof(int));
-    unsigned char *u = malloc(2 * P);
+    unsigned char *u = malloc(P);
     if (d == NULL || i == NULL || u == NULL) {
         free(d), free(i), free(u);
         return 0;
     }
-    out->Qt = d, out->W = d + nv * nv, out->lam = out->W + nv * nv, out->Kz = out->lam + nv * (n + 1);
-    out->kz = out->Kz + nv * n, out->G = out->kz + nv, out->g = out->G + P * n, out->center = out->g + P;
-    out->bound = out->center + n, out->Gf = out->bound + P, out->gf = out->Gf + P * n, out->alpha = out->gf + P;
-    out->work = out->alpha + P * nv;
-    out->start = i, out->kind = i + P + 1, out->index = out->kind + P, out->fstart = out->index + P;
-    out->fkind = out->fstart + P + 1, out->findex = out->fkind + P, out->iwork = out->findex + P;
-    out->keep = u, out->outside = u + P;
+    if (part == RESULT) {
+        out->lam = d, out->Kz = d + nv * (n + 1), out->kz = out->Kz + nv * n, out->center = out->kz + nv;
+        out->Gf = out->center + n, out->gf = out->Gf + P * n, out->alpha = out->gf + P;
+        out->fstart = i, out->fkind = i + P + 1, out->findex = out->fkind + P;
+        out->outside = u;
+    } else {
+        out->Qt = d, out->W = d + nv * nv, out->G = out->W + nv * nv, out->g = out->G + P * n;
+        out->bound = out->g + P, out->work = out->bound + P;
+        out->start = i, out->kind = i + P + 1, out->index = out->kind + P, out->iwork = out->index + P;
+        out->keep = u;
+    }
     return 1;
 }
 
-static void region_free(Region *out)
+static void region_free(Region *out, int part)
 {
-    free(out->Qt), free(out->start), free(out->keep);
+    if (part == RESULT)
+        free(out->lam), free(out->fstart), free(out->outside);
+    else
+        free(out->Qt), free(out->start), free(out->keep);
 }
 
 /* A task's life: queued by the loop, claimed (by a worker, or cancelled by the loop back to free), done
@@ -227,20 +236,27 @@ static void region_free(Region *out)
 enum { TASK_FREE, TASK_QUEUED, TASK_CLAIMED, TASK_DONE };
 
 typedef struct {
-    Region out;
+    Region out;                                   /* its results; a worker's buffers while it computes */
     int key[MAX_N + 1], k, region, seq, status;   /* the set, the found region that queued it, when, result */
     uint64_t *mask;                               /* the set as a bitmask (words of the explorer) */
     atomic_int state;
 } Task;
 
-#define TASKS_PER_WORKER 16      /* 64 gave the same times on pop_mpqp1_061 and _088 */
+#define TASKS_PER_WORKER 16      /* 64 or 256 gave the same times on pop_mpqp1_061 and _088 */
+
+typedef struct {
+    Workers *P;
+    Region scratch;
+    pthread_t thread;
+} Worker;
 
 struct Workers {
     const Problem *pb;
     Task *tasks;
     int count, stop, threads, queued;     /* tasks; queued: the number of the last task queued */
+    int results, scratches;               /* the buffers made (all but out of memory) */
     uint64_t *masks;
-    pthread_t *thread;
+    Worker *worker;
     pthread_mutex_t lock;                 /* for wake */
     pthread_cond_t wake;
 };
@@ -250,7 +266,9 @@ struct Workers {
  * came to wait for, and pop_mpqp1_088 took as long as on one thread). */
 static void *work(void *arg)
 {
-    Workers *P = arg;
+    Worker *self = arg;
+    Workers *P = self->P;
+    const Region *s = &self->scratch;
     for (;;) {
         int best = -1;
         pthread_mutex_lock(&P->lock);
@@ -267,7 +285,10 @@ static void *work(void *arg)
         Task *t = &P->tasks[best];
         int queued = TASK_QUEUED;
         if (!atomic_compare_exchange_strong(&t->state, &queued, TASK_CLAIMED)) continue;    /* cancelled */
-        t->status = critical_region(P->pb, t->key, t->k, &t->out);
+        Region *o = &t->out;
+        o->Qt = s->Qt, o->W = s->W, o->G = s->G, o->g = s->g, o->bound = s->bound, o->work = s->work;
+        o->start = s->start, o->kind = s->kind, o->index = s->index, o->iwork = s->iwork, o->keep = s->keep;
+        t->status = critical_region(P->pb, t->key, t->k, o);
         atomic_store(&t->state, TASK_DONE);
     }
 }
@@ -279,11 +300,12 @@ static void workers_free(Workers *P)
     P->stop = 1;
     pthread_cond_broadcast(&P->wake);
     pthread_mutex_unlock(&P->lock);
-    for (int w = 0; w < P->threads; w++) pthread_join(P->thread[w], NULL);
-    for (int t = 0; t < P->count; t++) region_free(&P->tasks[t].out);
+    for (int w = 0; w < P->threads; w++) pthread_join(P->worker[w].thread, NULL);
+    for (int w = 0; w < P->scratches; w++) region_free(&P->worker[w].scratch, SCRATCH);
+    for (int t = 0; t < P->results; t++) region_free(&P->tasks[t].out, RESULT);
     pthread_mutex_destroy(&P->lock);
     pthread_cond_destroy(&P->wake);
-    free(P->tasks), free(P->thread), free(P->masks), free(P);
+    free(P->tasks), free(P->worker), free(P->masks), free(P);
 }
 
 /* threads worker threads (signals blocked: the Python's handlers run on the main thread), or NULL */
@@ -293,24 +315,26 @@ static Workers *workers_new(const Problem *pb, int threads, int words)
     if (P == NULL) return NULL;
     P->pb = pb, P->count = TASKS_PER_WORKER * threads;
     P->tasks = calloc((size_t)P->count, sizeof(Task));
-    P->thread = malloc((size_t)threads * sizeof(pthread_t));
+    P->worker = calloc((size_t)threads, sizeof(Worker));
     P->masks = calloc((size_t)P->count * (size_t)words, sizeof(uint64_t));
-    if (P->tasks == NULL || P->thread == NULL || P->masks == NULL || pthread_mutex_init(&P->lock, NULL)) {
-        free(P->tasks), free(P->thread), free(P->masks), free(P);
+    if (P->tasks == NULL || P->worker == NULL || P->masks == NULL || pthread_mutex_init(&P->lock, NULL)) {
+        free(P->tasks), free(P->worker), free(P->masks), free(P);
         return NULL;
     }
     pthread_cond_init(&P->wake, NULL);
-    int ok = 1;
     for (int t = 0; t < P->count; t++) {
         atomic_init(&P->tasks[t].state, TASK_FREE);
         P->tasks[t].mask = P->masks + (size_t)t * words;
-        ok = ok && region_new(pb, &P->tasks[t].out);
     }
+    while (P->results < P->count && region_new(pb, &P->tasks[P->results].out, RESULT)) P->results++;
+    while (P->scratches < threads && region_new(pb, &P->worker[P->scratches].scratch, SCRATCH)) P->scratches++;
+    int ok = P->results == P->count && P->scratches == threads;
     sigset_t all, previous;
     sigfillset(&all);
     pthread_sigmask(SIG_BLOCK, &all, &previous);
     while (ok && P->threads < threads) {
-        ok = !pthread_create(&P->thread[P->threads], NULL, work, P);
+        P->worker[P->threads].P = P;
+        ok = !pthread_create(&P->worker[P->threads].thread, NULL, work, &P->worker[P->threads]);
         P->threads += ok;
     }
     pthread_sigmask(SIG_SETMASK, &previous, NULL);
