@@ -11,9 +11,9 @@
  * Worker threads (threads > 1 in ex_new) compute critical regions ahead of the loop: before region r
  * is crossed, the sets one step across the unresolved facets of the regions found after it (a dual
  * facet's set less i, a primal facet's exchange, or of several the one the ratio test picks at the
- * region's centre) are queued, and a worker computes each into its own task. The loop's compute takes a task's result in place of calling critical_region (a function of
- * the set alone), so the regions, their order and every count are those of one thread; the loop alone
- * changes the explorer's state. */
+ * region's centre) are queued, and a worker computes each into its own task. The loop's compute takes
+ * a task's result in place of calling critical_region (a function of the set alone), so the regions,
+ * their order and every count are those of one thread; the loop alone changes the explorer's state. */
 #if !defined(_WIN32) && !defined(_POSIX_C_SOURCE)
 #define _POSIX_C_SOURCE 200809L      /* pthread_sigmask and sched_yield under -std=c11 */
 #endif
@@ -345,30 +345,28 @@ static Workers *workers_new(const Problem *pb, int threads, int words)
     return P;
 }
 
-/* The task computing the set of mask, done (the loop takes its result, then frees it), or -1: none, or
- * one not started (cancelled: the loop computes the set itself). A task under way is waited for. */
-static int task_done(const Explorer *X, const uint64_t *mask)
-{
-    Workers *P = X->workers;
-    for (int t = 0; t < P->count; t++) {
-        Task *task = &P->tasks[t];
-        int state = atomic_load(&task->state);
-        if (state == TASK_FREE || memcmp(task->mask, mask, (size_t)X->words * sizeof(uint64_t))) continue;
-        if (state == TASK_QUEUED && atomic_compare_exchange_strong(&task->state, &state, TASK_FREE)) return -1;
-        while (atomic_load(&task->state) != TASK_DONE) sched_yield();
-        return t;
-    }
-    return -1;
-}
-
-static int queued_already(const Explorer *X, const uint64_t *mask)
+/* the task (not free) of the set of mask, or -1 (only the loop writes the masks) */
+static int task_of(const Explorer *X, const uint64_t *mask)
 {
     const Workers *P = X->workers;
     for (int t = 0; t < P->count; t++)
         if (atomic_load(&P->tasks[t].state) != TASK_FREE &&
             !memcmp(P->tasks[t].mask, mask, (size_t)X->words * sizeof(uint64_t)))
-            return 1;
-    return 0;
+            return t;
+    return -1;
+}
+
+/* The task computing the set of mask, done (the loop takes its result, then frees it), or -1: none, or
+ * one not started (cancelled: the loop computes the set itself). A task under way is waited for. */
+static int task_done(const Explorer *X, const uint64_t *mask)
+{
+    const int t = task_of(X, mask);
+    if (t < 0) return -1;
+    atomic_int *state = &X->workers->tasks[t].state;
+    int queued = TASK_QUEUED;
+    if (atomic_compare_exchange_strong(state, &queued, TASK_FREE)) return -1;
+    while (atomic_load(state) != TASK_DONE) sched_yield();
+    return t;
 }
 
 /* a free task (the tasks of regions crossed before region r freed first), or -1 */
@@ -629,7 +627,7 @@ static void queue_ahead(Explorer *X, int r)
                 memmove(keys[0], keys[win], sizeof(keys[0]));
             }
             to_mask(X, keys[0], size, X->mask);
-            if (find(X, X->mask) >= 0 || queued_already(X, X->mask)) continue;
+            if (find(X, X->mask) >= 0 || task_of(X, X->mask) >= 0) continue;
             int t = task_free(X, r);
             if (t < 0) return;                              /* this region's other facets: next time */
             Task *task = &P->tasks[t];
