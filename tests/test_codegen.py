@@ -6,6 +6,7 @@ import copy
 import hashlib
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -406,22 +407,45 @@ def test_number_formats():
         _single(1e39)
 
 
-def test_compile_is_deterministic_and_reproduces_generated(tmp_path, cartpole):
-    """empc.compile from the spec file gives the same bytes as the fixture's own pipeline run and as the
-    committed generated/ folders; cartpole_1n's with two jobs (the enumerator's worker thread)."""
+def test_compile_is_deterministic(tmp_path, cartpole):
+    """empc.compile from the spec file gives the same bytes as the fixture's own pipeline run, and on two
+    jobs (the enumerator's worker thread) the same as on one."""
+    spec = load_spec(ROOT / "examples" / "cartpole_2n.toml")
+    folder = empc.compile(spec, tmp_path / "one")
+    for file_name, content in cartpole.files.items():
+        assert (folder / file_name).read_bytes() == content, file_name
+    spec = load_spec(ROOT / "examples" / "cartpole_1n.toml")
+    one, two = (empc.compile(spec, tmp_path / str(jobs), jobs=jobs) for jobs in (1, 2))
+    assert _folder_bytes(one) == _folder_bytes(two)
+    assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["cartpole_2n"]   # no temporary folders left
+
+
+def _folder_bytes(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+#: OpenBLAS's kernels for the committed generated/ folders: its kernels for each CPU round differently (the
+#: last bits of the formulation's and the regions' products), and a tree follows its regions' rounding (one
+#: node more or less); Haswell's (AVX2, FMA) run on the x86-64 machines of the last decade.
+REFERENCE_BLAS = "Haswell"
+
+
+def _has_reference_blas():
+    flags = next((line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags")),
+                 "") if Path("/proc/cpuinfo").exists() else ""
+    return {"avx2", "fma"} <= set(flags.split())
+
+
+@pytest.mark.skipif(not _has_reference_blas(), reason=f"needs a CPU that runs OpenBLAS's {REFERENCE_BLAS} kernels")
+def test_compile_reproduces_generated(tmp_path):
+    """`empc compile` of each example, with OpenBLAS on its reference kernels, gives the committed generated/
+    folder byte for byte."""
+    env = {**os.environ, "OPENBLAS_CORETYPE": REFERENCE_BLAS}
     for name in EXAMPLES:
-        spec = load_spec(ROOT / "examples" / f"{name}.toml")
-        folder = empc.compile(spec, tmp_path, jobs=2 if name == "cartpole_1n" else 1)
-        assert folder == tmp_path / name
-        committed = ROOT / "generated" / name
-        files = sorted(p.name for p in folder.iterdir())
-        assert files == sorted(p.name for p in committed.iterdir())
-        for file_name in files:
-            assert (folder / file_name).read_bytes() == (committed / file_name).read_bytes(), file_name
-        if name == "cartpole_2n":
-            for file_name, content in cartpole.files.items():
-                assert (folder / file_name).read_bytes() == content, file_name
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(EXAMPLES)     # no temporary folders left
+        run = subprocess.run([sys.executable, "-m", "empc.cli", "compile", str(ROOT / "examples" / f"{name}.toml"),
+                              "-o", str(tmp_path), "--jobs", "1"], env=env, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        assert _folder_bytes(tmp_path / name) == _folder_bytes(ROOT / "generated" / name), name
 
 
 def test_spec_lattice_laws_reaches_the_tree(tmp_path, two_inputs_lattice):
