@@ -109,11 +109,15 @@ def test_mpdc_factorisation_recovers_X_and_Y():
 
 
 def test_infeasible_is_a_status():
-    """The printed example (Lp = 0.5, |u| <= 0.5): the LMI problems are infeasible at x(0)."""
+    """The printed example (Lp = 0.5, |u| <= 0.5): the LMI problems are infeasible at x(0). Clarabel proves
+    it for the state feedback's; on the MPDC's it may prove it or fail (with an AMD EPYC's OpenBLAS kernels
+    it fails on the printed form's), and either ends the run as infeasible, saying which."""
     for name in CONTROLLERS:
         run = simulate(name, example(0.5), Nonlinearity("paper", 1.0), X0, 5)
         assert run.status == "infeasible"
-        assert run.message.startswith("sample 0: the LMI problem is infeasible")
+        proved = run.message.startswith("sample 0: the LMI problem is infeasible")
+        assert proved or (name != "state_feedback" and
+                          run.message.startswith("sample 0: the LMI problem could not be solved")), run.message
         summary = run.summary()
         assert summary["J0"] is None and summary["gamma0"] is None and summary["max_abs_u"] is None
 
