@@ -96,10 +96,13 @@ process, 29.8 s wall in two on this 2-core machine.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import multiprocessing
+import signal
 import sys
+import threading
 import time
 import zlib
 from dataclasses import dataclass, fields
@@ -785,7 +788,7 @@ class _Builder:
             self._grow(nodes, [cell])
             return root[0]
         cap = max(self.exact_regions, len(self.labels) // (_TASKS_PER_JOB * jobs))
-        with multiprocessing.get_context("spawn").Pool(jobs, _start_worker, (self,)) as pool:
+        with _pool(jobs, self) as pool:
             running = [(root, 0, pool.apply_async(_subtree, (cell[2:], cap)))]
             while running:
                 done = [task for task in running if task[2].ready()]
@@ -1058,6 +1061,26 @@ class _Builder:
 
 #: The builder a worker process grows subtrees with (``_start_worker``).
 _WORKER = None
+
+
+@contextlib.contextmanager
+def _pool(jobs, builder):
+    """The worker processes (spawned), started with a Ctrl-C deferred until they run: one that came while
+    the builder was being written to a starting worker left it a truncated pickle, and its traceback
+    followed the CLI's "empc: interrupted". The pool's exit ends the workers."""
+    caught, handler = [], signal.getsignal(signal.SIGINT)
+    defer = threading.current_thread() is threading.main_thread()
+    if defer:
+        signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        pool = multiprocessing.get_context("spawn").Pool(jobs, _start_worker, (builder,))
+    finally:
+        if defer:
+            signal.signal(signal.SIGINT, handler)
+    with pool:
+        if caught and callable(handler):
+            handler(signal.SIGINT, None)            # the default handler raises KeyboardInterrupt
+        yield pool
 
 
 def _start_worker(builder):

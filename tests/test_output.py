@@ -335,7 +335,7 @@ def test_killed_compile_keeps_the_previous_folder(previous, sig, delay):
             process.kill()
             process.wait()
     assert process.returncode != 0
-    if sig == signal.SIGINT and delay > 1.0:           # in the enumeration: the CLI's own message
+    if sig == signal.SIGINT and delay > 1.0:           # in the enumeration or the tree: the CLI's own message
         assert process.returncode == 130 and err.splitlines()[-1] == "empc: interrupted", err
     assert snapshot(out / "cp") == before
     if sig == signal.SIGINT:
