@@ -147,8 +147,8 @@ def ppopt_program(problem):
 
 def ppopt_partition(problem, solution):
     """PPOPT's critical regions as an empc Partition, for :func:`sample_partition`, which uses only
-    ``locate`` and the laws: no neighbours, centres or active sets (PPOPT numbers the constraints of its
-    reduced program), and the box stands in for the feasible set (not checked)."""
+    ``locate`` and the laws: no neighbours (none across each facet), centres or active sets (PPOPT numbers
+    the constraints of its reduced program), and the box stands in for the feasible set (not checked)."""
     n = problem.n_theta
     regions = []
     for cr in solution.critical_regions:
@@ -157,7 +157,7 @@ def ppopt_partition(problem, solution):
         keep = norms > 0
         regions.append(Region(E=E[keep] / norms[keep, None], e=e[keep] / norms[keep],
                               K=np.asarray(cr.A, float), k=np.asarray(cr.b, float).reshape(-1),
-                              active=(), neighbours=(),
+                              active=(), neighbours=((),) * int(keep.sum()),
                               center=np.full(n, np.nan), radius=float("nan")))
     box = (np.vstack([np.eye(n), -np.eye(n)]), np.concatenate([problem.ub, -problem.lb]))
     return Partition(problem, regions, feasible_set=box)

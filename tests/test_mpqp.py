@@ -495,3 +495,49 @@ def test_one_blas_thread_limits_and_restores_blas():
         inside = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
     assert inside and set(inside) == {1}
     assert {(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"} == before
+
+
+def test_partition_regions_are_stacked_and_made_as_indexed():
+    """A Partition keeps its regions stacked (Regions): from the enumerator's arrays, or from a list of
+    Region, the same regions come back (fields, order, negative indices and slices), through pickling too;
+    locate and evaluate read the stacked rows."""
+    import pickle
+
+    from empc.mpqp.partition import Partition, Regions
+    part = solve_mpqp(pop_problem(16))
+    assert isinstance(part.regions, Regions) and len(part.regions) == 4142
+    again = Partition(part.problem, list(part.regions), part.feasible_set, part.stats)
+    copied = pickle.loads(pickle.dumps(part))
+    for other in (again, copied):
+        assert isinstance(other.regions, Regions) and len(other) == len(part)
+        for a, b in zip(other, part):
+            assert a.active == b.active and a.neighbours == b.neighbours and a.radius == b.radius
+            assert len(a.neighbours) == len(a.e) and all(isinstance(nb, tuple) for nb in a.neighbours)
+            for name in ("E", "e", "K", "k", "center"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert [r.active for r in part.regions[-3:]] == [part.regions[i].active for i in (-3, -2, -1)]
+    with pytest.raises(IndexError):
+        part.regions[len(part)]
+    rng = np.random.default_rng(3)
+    for theta in rng.uniform(part.problem.lb, part.problem.ub, (50, len(part.problem.lb))):
+        i = part.locate(theta)
+        assert i == again.locate(theta)
+        if i is not None:
+            assert part.regions[i].contains(theta) and np.array_equal(part.evaluate(theta), again.evaluate(theta))
+    empty = Partition(part.problem, [], part.feasible_set)
+    assert len(empty) == 0 and empty.locate(np.zeros(len(part.problem.lb))) is None
+
+
+def test_unique_rows_is_numpys():
+    """solver._unique_rows (a hash of the rows' bits first) gives np.unique(X, axis=0) bitwise: rows
+    repeated many times, rows one ulp apart, and -0.0 against 0.0."""
+    rng = np.random.default_rng(5)
+    base = rng.standard_normal((40, 6))
+    base[:5, 2] = 0.0
+    X = base[rng.integers(0, 40, 20_000)]
+    X[::7, 1] = np.nextafter(X[::7, 1], np.inf)
+    X[::11, 2] = -X[::11, 2]                       # -0.0 in the rows whose entry is 0.0
+    unique = np.unique(X + 0.0, axis=0)
+    assert len(unique) > 40
+    assert np.array_equal(solver._unique_rows(X).view(np.uint64), unique.view(np.uint64))
+    assert np.array_equal(solver._unique_rows(X[:1]), X[:1])

@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from .. import tolerances as tol
+from .partition import Ragged
 
 _INT, _DOUBLE = ctypes.c_int, ctypes.c_double
 _POINTER = ctypes.c_void_p
@@ -366,22 +367,17 @@ class Explorer:
         bounds = np.concatenate([[0], np.cumsum(nf)])
         rows = np.repeat(facet_at - bounds[:-1], nf) + np.arange(bounds[-1])    # their facets in the pools
         G, g = pool("G").reshape(-1, n)[rows], pool("g")[rows]
-        k, key_at, keys = pool("k").tolist(), pool("key_at").tolist(), pool("keys").tolist()
-        nb_n, nb_at = pool("nb_n")[rows].tolist(), pool("nb_at")[rows].tolist()
-        nbs = pool("nbs").tolist()
-        ids, edges = order.tolist(), bounds.tolist()
-        actives = [tuple(keys[key_at[id]:key_at[id] + k[id]]) for id in ids]
-        per_facet = [() if count == 0 else (nbs[at],) if count == 1 else tuple(nbs[at:at + count])
-                     for at, count in zip(nb_at, nb_n)]                  # most facets have 0 or 1
-        neighbours = [tuple(per_facet[a:b]) for a, b in zip(edges, edges[1:])]
+        actives = Ragged(self._pool("keys"), pool("key_at")[order], pool("k")[order])
+        neighbours = Ragged(self._pool("nbs"), pool("nb_at")[rows], pool("nb_n")[rows])
         return (G, g, bounds, pool("Kz").reshape(-1, nv, n)[order], pool("kz").reshape(-1, nv)[order],
-                pool("center").reshape(-1, n)[order], pool("radius")[order].tolist(), actives, neighbours)
+                pool("center").reshape(-1, n)[order], pool("radius")[order], actives, neighbours)
 
     def boundary(self):
         """The rows [G_f, g_f] of the facets found to bound Theta_f."""
-        pairs = self._pool("boundary").reshape(-1, 2)
-        rows = self._pool("facet_at")[pairs[:, 0]] + pairs[:, 1]
-        return np.column_stack([self._pool("G").reshape(-1, self.n)[rows], self._pool("g")[rows]])
+        pool = functools.partial(self._pool, copy=False)
+        pairs = pool("boundary").reshape(-1, 2)
+        rows = pool("facet_at")[pairs[:, 0]] + pairs[:, 1]
+        return np.column_stack([pool("G").reshape(-1, self.n)[rows], pool("g")[rows]])
 
 
 def load_compiled(module, wrapper):

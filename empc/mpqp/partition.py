@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,23 +32,82 @@ class Region:
         return self.K @ theta + self.k
 
 
+class Ragged:
+    """Tuples of ints stored flat: tuple i is ``values[at[i]:at[i] + count[i]]`` (a region's active set, a
+    facet's neighbours)."""
+
+    def __init__(self, values, at, count):
+        self.values, self.at, self.count = values, at, count
+
+    @classmethod
+    def of(cls, tuples):
+        count = np.array([len(t) for t in tuples], dtype=np.intp)
+        at = np.cumsum(count) - count
+        return cls(np.fromiter((v for t in tuples for v in t), dtype=np.intp, count=int(count.sum())), at, count)
+
+    def __len__(self) -> int:
+        return len(self.at)
+
+    def __getitem__(self, i) -> tuple[int, ...]:
+        return tuple(self.values[self.at[i]:self.at[i] + self.count[i]].tolist())
+
+
+class Regions(Sequence):
+    """A partition's regions stacked: region r is rows ``offsets[r]:offsets[r + 1]`` of (E, e), K[r], k[r],
+    centers[r], radii[r], active set ``actives[r]`` and facet f's neighbours ``neighbours[f]`` (f a row).
+    Indexing makes the :class:`Region` (views of these arrays), so an enumeration's regions and facets
+    are not a Python object each until asked for (pop_mpqp1_033's 860,674 regions and 16.6 million
+    facets: about 14 of the enumeration's 128 s went to building them all)."""
+
+    def __init__(self, E, e, offsets, K, k, centers, radii, actives: Ragged, neighbours: Ragged):
+        self.E, self.e, self.offsets, self.K, self.k = E, e, np.asarray(offsets, dtype=np.intp), K, k
+        self.centers, self.radii, self.actives, self.neighbours = centers, np.asarray(radii, float), actives, neighbours
+
+    @classmethod
+    def of(cls, regions, n):
+        """Regions of a list of :class:`Region` (n parameters)."""
+        if not regions:
+            return cls(np.empty((0, n)), np.empty(0), [0], np.empty((0, 0, n)), np.empty((0, 0)), np.empty((0, n)),
+                       [], Ragged.of([]), Ragged.of([]))
+        return cls(np.vstack([r.E for r in regions]), np.concatenate([r.e for r in regions]),
+                   np.cumsum([0] + [len(r.e) for r in regions]), np.stack([r.K for r in regions]),
+                   np.stack([r.k for r in regions]), np.stack([r.center for r in regions]),
+                   [r.radius for r in regions], Ragged.of([r.active for r in regions]),
+                   Ragged.of([nbs for r in regions for nbs in r.neighbours]))
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def __getitem__(self, r):
+        if isinstance(r, slice):
+            return [self[i] for i in range(*r.indices(len(self)))]
+        r = range(len(self))[r]
+        a, b = self.offsets[r], self.offsets[r + 1]
+        return Region(E=self.E[a:b], e=self.e[a:b], K=self.K[r], k=self.k[r], active=self.actives[r],
+                      neighbours=tuple(self.neighbours[f] for f in range(a, b)), center=self.centers[r],
+                      radius=float(self.radii[r]))
+
+
 @dataclass
 class Partition:
     """Critical regions covering Theta_f = {theta in box : the QP is feasible}, with H-representation
     ``feasible_set = (E_f, e_f)`` of Theta_f (minimal, unit-norm rows, includes the box facets) and the
-    enumeration statistics."""
+    enumeration statistics. ``regions`` may be given as a list; it is kept as :class:`Regions`."""
 
     problem: object
-    regions: list[Region]
+    regions: Regions
     feasible_set: tuple[np.ndarray, np.ndarray]
     stats: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.regions:
-            self._E = np.vstack([r.E for r in self.regions])
-            self._e = np.concatenate([r.e for r in self.regions])
-            self._starts = np.cumsum([0] + [len(r.e) for r in self.regions[:-1]])
         self._box = (np.asarray(self.problem.lb), np.asarray(self.problem.ub))
+        if not isinstance(self.regions, Regions):
+            self.regions = Regions.of(list(self.regions), self._box[0].size)
+
+    def violations(self, theta) -> np.ndarray:
+        """Largest facet violation of theta in each region (<= 0 inside)."""
+        regions = self.regions
+        return np.maximum.reduceat(regions.E @ theta - regions.e, regions.offsets[:-1])
 
     def __len__(self) -> int:
         return len(self.regions)
@@ -63,10 +123,6 @@ class Partition:
         E, e = self.feasible_set
         theta = np.asarray(theta, float)
         return bool(np.all(np.isfinite(theta)) and np.all(E @ theta - e <= margin))
-
-    def violations(self, theta) -> np.ndarray:
-        """Largest facet violation of theta in each region (<= 0 inside)."""
-        return np.maximum.reduceat(self._E @ theta - self._e, self._starts)
 
     def locate(self, theta, margin=tol.LOCATE) -> int | None:
         """Index of a region containing theta (the one it is deepest in), or None outside Theta_f."""

@@ -41,7 +41,7 @@ from ..blas import one_blas_thread
 from ..errors import BudgetError, InfeasibleError
 from . import polytope
 from .kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, Explorer, RegionKernel, StoredRegion
-from .partition import Partition, Region
+from .partition import Partition, Ragged, Regions
 from .polytope import (SAME_CLOSE, LPCounter, chebyshev, group_parallel, minimal_form, normalise,
                        same_hyperplane)
 from .problem import MPQP
@@ -586,33 +586,29 @@ class _Enumerator:
 
     def stacked(self):
         """The regions found, stacked: their facets G t <= g (region r's rows bounds[r]:bounds[r + 1]),
-        laws z = Kz t + kz, Chebyshev centres and radii, active sets and neighbours."""
+        laws z = Kz t + kz, Chebyshev centres and radii, active sets and each facet's neighbours (Ragged)."""
         regions = self.regions
         bounds = np.cumsum([0] + [len(cand.g) for cand in regions])
         return (np.vstack([cand.G for cand in regions]), np.concatenate([cand.g for cand in regions]), bounds,
                 np.array([cand.Kz for cand in regions]), np.array([cand.kz for cand in regions]),
-                np.array([cand.center for cand in regions]), [cand.radius for cand in regions],
-                [cand.active for cand in regions], [tuple(nbs) for nbs in self.neighbours])
+                np.array([cand.center for cand in regions]), np.array([cand.radius for cand in regions]),
+                Ragged.of([cand.active for cand in regions]), Ragged.of([nb for nbs in self.neighbours for nb in nbs]))
 
     def partition(self, elapsed) -> Partition:
         p, c, s = self.problem, self.c, self.s
         G, g, bounds, Kz, kz, centers, radii, actives, neighbours = self.stacked()
-        E, e = _to_theta(G, g, c, s)                          # all regions' rows at once
-        K = Kz / s                                            # z = Kz t + kz,  t = (theta - c) / s
-        k = kz - np.einsum("rij,j->ri", K, c)
-        centers = c + s * centers
-        regions = [Region(E=E[a:b], e=e[a:b], K=K[r], k=k[r], active=actives[r], neighbours=neighbours[r],
-                          center=centers[r], radius=radii[r])
-                   for r, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist()))]
+        E, e = _to_theta(G, g, c, s, overwrite=True)          # all regions' rows at once
+        K = np.divide(Kz, s, out=Kz)                          # z = Kz t + kz,  t = (theta - c) / s
+        regions = Regions(E, e, bounds, K, kz - np.einsum("rij,j->ri", K, c), c + s * centers, radii, actives,
+                          neighbours)
         box = np.hstack([self.box[0], np.ones((2 * self.n, 1))])
         at_points = np.unique(np.reshape(self.boundary_at_points, (-1, self.n + 1)), axis=0)
         at_points = at_points[[self._bounds_theta_f(row) for row in at_points]]
         # [G | g | 0] for the certified facets, [G | g | 1] for the rest; unique (facets are found once
         # from each region beside them) sorts a certified row before its copy
         certified = np.vstack(self.boundary + [np.empty((0, self.n + 1))])
-        rows = np.unique(np.block([[certified, np.zeros((len(certified), 1))],
-                                   [np.vstack([at_points, box]), np.ones((len(at_points) + 2 * self.n, 1))]]),
-                         axis=0)
+        rows = _unique_rows(np.block([[certified, np.zeros((len(certified), 1))],
+                                      [np.vstack([at_points, box]), np.ones((len(at_points) + 2 * self.n, 1))]]))
         if len(rows) > 256:
             # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel
             # takes, before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
@@ -767,12 +763,33 @@ def _below_diagonal(k):
     return np.tri(k, k, -1, dtype=bool)
 
 
-def _to_theta(G, g, c, s):
-    """Half-spaces G t <= g with t = (theta - c) / s, as unit-norm rows E theta <= e."""
-    E = G / s
-    e = g + E @ c
-    norms = np.linalg.norm(E, axis=1)
-    return E / norms[:, None], e / norms
+def _unique_rows(X):
+    """np.unique(X, axis=0) (-0.0 taken as 0.0): the rows sorted, after a first pass that keeps one row of
+    each equal hash of its bits, once checked equal to the rest. The rows bounding Theta_f repeat from
+    each region beside them (pop_mpqp1_033: 2.06 million rows, 17,408 distinct; np.unique alone 4.1 s)."""
+    X = X + 0.0
+    h = np.zeros(len(X), dtype=np.uint64)
+    for column in X.T:                  # a word at a time: multiply by the golden ratio's bits, fold down
+        h = (h ^ np.ascontiguousarray(column).view(np.uint64)) * np.uint64(0x9E3779B97F4A7C15)
+        h ^= h >> np.uint64(31)
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    if np.array_equal(X[first][inverse], X):
+        X = X[first]
+    return np.unique(X, axis=0)
+
+
+def _to_theta(G, g, c, s, overwrite=False, block=1 << 16):
+    """Half-spaces G t <= g with t = (theta - c) / s, as unit-norm rows E theta <= e; with overwrite, in
+    G and g. The norms by blocks of rows and the divisions in place: on pop_mpqp1_033's 16.6 million rows
+    4.0 -> 0.8 s, the same values."""
+    E = np.divide(G, s, out=G if overwrite else None)
+    e = np.add(g, E @ c, out=g if overwrite else None)
+    norms = np.empty(len(E))
+    for i in range(0, len(E), block):
+        norms[i:i + block] = np.linalg.norm(E[i:i + block], axis=1)
+    E /= norms[:, None]
+    e /= norms
+    return E, e
 
 
 def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None, jobs: int = 1) -> Partition:
