@@ -242,7 +242,9 @@ typedef struct {
     atomic_int state;
 } Task;
 
-#define TASKS_PER_WORKER 16      /* 64 or 256 gave the same times on pop_mpqp1_061 and _088 */
+#define TASKS_PER_WORKER 64      /* against 16: the same times on pop_mpqp1_061 and _088; on _033, whose loop
+                                  * spends 12 % in the Python's point-wise covers, the worker waited 4.6
+                                  * instead of 6.9 s of the first 60 s */
 
 typedef struct {
     Workers *P;
