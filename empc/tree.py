@@ -1069,7 +1069,7 @@ def _pool(jobs, builder):
     the builder was being written to a starting worker left it a truncated pickle, and its traceback
     followed the CLI's "empc: interrupted". The pool's exit ends the workers."""
     caught, handler = [], signal.getsignal(signal.SIGINT)
-    defer = threading.current_thread() is threading.main_thread()
+    defer = threading.current_thread() is threading.main_thread() and handler is not None
     if defer:
         signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
     try:
@@ -1078,8 +1078,8 @@ def _pool(jobs, builder):
         if defer:
             signal.signal(signal.SIGINT, handler)
     with pool:
-        if caught and callable(handler):
-            handler(signal.SIGINT, None)            # the default handler raises KeyboardInterrupt
+        if caught:
+            signal.raise_signal(signal.SIGINT)      # to the handler restored: KeyboardInterrupt by default
         yield pool
 
 

@@ -3,6 +3,11 @@
 import dataclasses
 import json
 import math
+import multiprocessing
+import os
+import signal
+import threading
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -805,3 +810,26 @@ def test_compiled_sweep_builds_the_same_tree(coarse_case, monkeypatch):
     python = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, lattice_laws=1)
     for name in ("node_a", "node_b", "node_left", "node_right"):
         assert getattr(case.tree, name).tobytes() == getattr(python, name).tobytes()
+
+
+class _InterruptedWhileSent:
+    """A builder stand-in of 20 MB whose sending to the first worker is hit by a Ctrl-C (SIGINT to this
+    process, 20 ms after it is pickled: while the pipe waits for the starting worker to read)."""
+
+    def __getstate__(self):
+        if not getattr(_InterruptedWhileSent, "sent", False):
+            _InterruptedWhileSent.sent = True
+            threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGINT)).start()
+        return {"pad": b"x" * 20_000_000}
+
+
+def test_ctrl_c_while_the_tree_workers_start_leaves_no_stray_worker(capfd):
+    """A Ctrl-C while the pool's workers are being started is raised once they run, inside the pool, whose
+    exit ends them: no worker is left, and none prints a traceback of a truncated start (as one did when
+    the KeyboardInterrupt came out of the pickling)."""
+    with pytest.raises(KeyboardInterrupt):
+        with empc.tree._pool(2, _InterruptedWhileSent()):
+            pytest.fail("the Ctrl-C should end the pool before its body")
+    time.sleep(1.0)                         # a worker left behind would print by now
+    assert multiprocessing.active_children() == []
+    assert "Traceback" not in capfd.readouterr().err
