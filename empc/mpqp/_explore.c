@@ -771,6 +771,24 @@ Explorer *ex_new(const Problem *pb, Region *out, int max_regions, double margin,
     return X;
 }
 
+/* The found regions' facets, in the order found (empc.mpqp.kernel.Explorer.stacked): region order[r]'s
+ * rows of G (n each), g, nb_at and nb_n after those of the regions before it. One pass of copies where
+ * numpy gathered them by an index per row: on pop_mpqp1_033's 16.6 million facets 3.2 -> 2.6 s (most of
+ * it now the first touch of the 1.3 GB written) and 0.4 GB less at the peak. */
+void ex_facets(const Explorer *X, double *G, double *g, int *nb_at, int *nb_n)
+{
+    const int n = X->pb->n;
+    size_t row = 0;
+    for (int r = 0; r < X->order.n; r++) {
+        const int id = AT(X->order, int)[r], nf = AT(X->nf, int)[id], at = AT(X->facet_at, int)[id];
+        memcpy(G + row * n, AT(X->G, double) + (size_t)at * n, (size_t)nf * n * sizeof(double));
+        memcpy(g + row, AT(X->g, double) + at, (size_t)nf * sizeof(double));
+        memcpy(nb_at + row, AT(X->nb_at, int) + at, (size_t)nf * sizeof(int));
+        memcpy(nb_n + row, AT(X->nb_n, int) + at, (size_t)nf * sizeof(int));
+        row += (size_t)nf;
+    }
+}
+
 void ex_free(Explorer *X)
 {
     if (X == NULL) return;

@@ -185,6 +185,7 @@ _WIDTH = ctypes.CFUNCTYPE(_INT, _INT, _INT, _INT, ctypes.POINTER(_DOUBLE), _INT)
 _EXPLORER_FUNCTIONS = [
     ("ex_new", _POINTER, [_POINTER, _POINTER, _INT, _DOUBLE, _DOUBLE, _FINISH, _COVER, _WIDTH, _INT]),
     ("ex_free", None, [_POINTER]),
+    ("ex_facets", None, [_POINTER] * 5),
     ("ex_lookup", _INT, [_POINTER, _POINTER, _INT]),
     ("ex_add", _INT, [_POINTER, _INT]),
     ("ex_push", _INT, [_POINTER, _INT]),
@@ -358,17 +359,18 @@ class Explorer:
                             self._pool("Kz", id * nv * n, nv * n).reshape(nv, n), self._pool("kz", id * nv, nv))
 
     def stacked(self):
-        """The regions found, in order, stacked as _Enumerator.stacked gives them (from views of the pools:
-        what is kept is indexed or listed, so copied once)."""
+        """The regions found, in order, stacked as _Enumerator.stacked gives them: their facets copied in
+        that order by the C (ex_facets), the rest indexed from views of the pools; all fresh arrays, the
+        caller's to overwrite."""
         n, nv = self.n, self.nv
         pool = functools.partial(self._pool, copy=False)
         order = self._pool("order")
-        nf, facet_at = pool("nf")[order], pool("facet_at")[order]
-        bounds = np.concatenate([[0], np.cumsum(nf)])
-        rows = np.repeat(facet_at - bounds[:-1], nf) + np.arange(bounds[-1])    # their facets in the pools
-        G, g = pool("G").reshape(-1, n)[rows], pool("g")[rows]
+        bounds = np.concatenate([[0], np.cumsum(pool("nf")[order])])
+        G, g = np.empty((bounds[-1], n)), np.empty(bounds[-1])        # their facets, in that order
+        nb_at, nb_n = np.empty(bounds[-1], dtype=np.intc), np.empty(bounds[-1], dtype=np.intc)
+        self._lib.ex_facets(self._x, G.ctypes.data, g.ctypes.data, nb_at.ctypes.data, nb_n.ctypes.data)
         actives = Ragged(self._pool("keys"), pool("key_at")[order], pool("k")[order])
-        neighbours = Ragged(self._pool("nbs"), pool("nb_at")[rows], pool("nb_n")[rows])
+        neighbours = Ragged(self._pool("nbs"), nb_at, nb_n)
         return (G, g, bounds, pool("Kz").reshape(-1, nv, n)[order], pool("kz").reshape(-1, nv)[order],
                 pool("center").reshape(-1, n)[order], pool("radius")[order], actives, neighbours)
 
