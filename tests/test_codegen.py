@@ -431,9 +431,10 @@ REFERENCE_BLAS = "Haswell"
 
 
 def _has_reference_blas():
-    flags = next((line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags")),
-                 "") if Path("/proc/cpuinfo").exists() else ""
-    return {"avx2", "fma"} <= set(flags.split())
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
+    flags = next((line.split() for line in lines if line.startswith("flags")), [])
+    return {"avx2", "fma"} <= set(flags)
 
 
 @pytest.mark.skipif(not _has_reference_blas(), reason=f"needs a CPU that runs OpenBLAS's {REFERENCE_BLAS} kernels")
