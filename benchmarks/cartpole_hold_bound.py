@@ -14,7 +14,7 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 
-from empc.model import CARTPOLE_DEFAULTS, cartpole_linearisation, zero_order_hold
+from empc.plant.model import CARTPOLE_DEFAULTS, cartpole_linearisation, zero_order_hold
 
 TS, PUSH, HORIZON, ANGLE = 0.05, 1.0, 6.0, 0.35
 A, B = zero_order_hold(*cartpole_linearisation(CARTPOLE_DEFAULTS), TS)

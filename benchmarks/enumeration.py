@@ -24,7 +24,7 @@ killed (``killed``), one that raises reports ``error``: all three count as unsol
 empc on N threads (``solve_mpqp(jobs=N)``: the same partition), to be timed on the wall clock (the CPU
 clock adds up the threads).
 
-Both partitions then go through the same sampled check, :func:`empc.verify.sample_partition` (the online
+Both partitions then go through the same sampled check, :func:`empc.verify.check.sample_partition` (the online
 QP, clarabel, at ``--samples`` uniform theta in the box, the same theta for every tool): PPOPT's critical
 regions are wrapped as an empc Partition (rows scaled to unit norm), so both are located by the same code.
 A problem counts as solved by a tool only if that check finds no feasibility mismatch and
@@ -68,7 +68,7 @@ from test_formulation import linear_spec, random_plant  # noqa: E402
 
 from empc import MPQP, Partition, Region, build_mpqp, load_spec, solve_mpqp  # noqa: E402
 from empc.blas import one_blas_thread  # noqa: E402
-from empc.verify import sample_partition  # noqa: E402
+from empc.verify.check import sample_partition  # noqa: E402
 
 POP_FILE = ROOT / "benchmarks" / "data" / "pop_mpqp1.json"     # the POP mpQP1 set (data/README.md)
 CARTPOLE_SPEC = ROOT / "examples" / "cartpole_2n.toml"

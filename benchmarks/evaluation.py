@@ -68,12 +68,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from empc import build_mpqp, load_spec, solve_mpqp  # noqa: E402
-from empc.codegen import render, spec_sha256  # noqa: E402
-from empc.estimator import kalman_filter  # noqa: E402
+from empc.codegen.manifest import spec_sha256
+from empc.codegen.render import render  # noqa: E402
+from empc.plant.estimator import kalman_filter  # noqa: E402
 from empc.spec import spec_from_dict  # noqa: E402
 from empc.tree import build_tree  # noqa: E402
-from empc.output import read_manifest  # noqa: E402
-from empc.verify import C_FLAGS, find_compiler, import_generated  # noqa: E402
+from empc.codegen.output import read_manifest  # noqa: E402
+from empc.verify.check import C_FLAGS, find_compiler, import_generated  # noqa: E402
 from enumeration import pop_problems  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tests"))

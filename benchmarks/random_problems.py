@@ -18,7 +18,7 @@ from test_formulation import RANDOM_MPC, linear_spec, random_plant  # noqa: E402
 from test_mpqp import random_mpqp  # noqa: E402
 
 from empc import build_mpqp, load_spec, solve_mpqp  # noqa: E402
-from empc.verify import sample_partition  # noqa: E402
+from empc.verify.check import sample_partition  # noqa: E402
 
 
 def problems():

@@ -5,7 +5,7 @@ sample (one SDP, clarabel, wall clock including cvxpy's parameter update), with 
 
 Rows: the example as printed (c = 1, Lp = 0.5), then f scaled by c in {0, 0.05, 0.1} with the design
 Lipschitz constant Lp in {0, 0.05, 0.1}. The lower bound is certified (c = 0: the optimum of the
-N-sample cost; otherwise a QP relaxation on interval enclosures, see empc.robust.LowerBound); "local
+N-sample cost; otherwise a QP relaxation on interval enclosures, see empc.papers.robust_lmi.LowerBound); "local
 optimum" is the best local optimum found, an upper estimate of the same optimum. "L(visited)" is the Lipschitz constant of c f on the box the
 trajectories visit; a design with Lp below it has no guarantee on this run. For Lp > 0 a fourth row
 runs mpdc with lipschitz_term = "s-procedure" (a decrease robust to every f with that constant).
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from empc.robust import Nonlinearity, load_robust_spec, run_study, simulate
+from empc.papers.robust_lmi import Nonlinearity, load_robust_spec, run_study, simulate
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "mpdc_paper.toml"
 

@@ -2,7 +2,7 @@
 
 The predictions are condensed: every predicted state, input and output is written as an affine
 (here: linear) function of the decision vector z and the parameter theta, and the cost and constraints
-are stacked from those. :mod:`empc.online` solves the same MPC with the predictions as variables, so
+are stacked from those. :mod:`empc.verify.online` solves the same MPC with the predictions as variables, so
 the two cross-check each other.
 """
 
@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .errors import SpecError
-from .model import LinearModel, plant_model
-from .mpqp.problem import MPQP
+from empc.errors import SpecError
+from empc.mpqp.problem import MPQP
+from empc.plant.model import LinearModel, plant_model
 
 
 def lqr_weights(spec, model: LinearModel):
@@ -50,7 +50,7 @@ def lqr(spec, model: LinearModel):
 
 
 def theta_selectors(spec):
-    """Selector matrices picking x, d, u_prev and r out of theta (DESIGN.md order)."""
+    """Selector matrices picking x, d, u_prev and r out of theta (docs/design.md order)."""
     nx, nu, nd, nr = spec.nx, spec.nu, spec.nd, len(spec.mpc.tracked)
     n_up = nu if spec.mpc.uses_input_rate else 0
     eye = np.eye(spec.n_theta)

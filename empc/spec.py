@@ -1,7 +1,7 @@
 """Controller specs: the validated, defaulted content of a spec TOML file (docs/spec.md).
 
 A :class:`Spec` is immutable and holds what the user asked for, with every default filled in and every
-name resolved to an index. Turning the plant into matrices is :mod:`empc.model`'s job; turning the
+name resolved to an index. Turning the plant into matrices is :mod:`empc.plant.model`'s job; turning the
 MPC into an mpQP is :mod:`empc.formulation`'s.
 """
 
@@ -18,9 +18,16 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import SpecError
-from .model import CARTPOLE_DEFAULTS, CARTPOLE_INPUTS, CARTPOLE_STATES
-from .tree import LATTICE_BITS
+from empc.errors import SpecError
+
+#: The built-in cart-pole (seed 002): its state and input names and its physical parameters' defaults.
+CARTPOLE_STATES = ("position", "velocity", "angle", "angle_rate")
+CARTPOLE_INPUTS = ("force",)
+CARTPOLE_DEFAULTS = {"cart_mass": 1.0, "pole_mass": 1.0, "friction": 10.0, "pole_length": 0.5,
+                     "pole_inertia": 0.0, "gravity": 9.81}
+
+#: Pieces of a lattice leaf at most (the bits of a term's mask): the bound on codegen.lattice_laws.
+LATTICE_BITS = 32
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,7 @@ class CodegenSpec:
     real: str                           # "double" | "float"
     max_table_bytes: int
     lattice_laws: int | None = None     # laws per lattice leaf at most (build_tree); None: by partition size
+    max_seconds: float | None = None    # the compile's time limit; None: none
 
 
 @dataclass(frozen=True)
@@ -137,7 +145,7 @@ class Spec:
 
     @property
     def theta_names(self) -> tuple[str, ...]:
-        """Names of the theta components in DESIGN.md order: x, d, u_prev, r."""
+        """Names of the theta components in docs/design.md order: x, d, u_prev, r."""
         plant = self.plant
         names = [f"x.{s}" for s in plant.states]
         if self.disturbance == "input":
@@ -157,7 +165,9 @@ class Spec:
 # --------------------------------------------------------------------------------------------------
 # Loading: TOML -> Spec, every key of docs/spec.md with its default, one problem per SpecError.
 
-_REQUIRED = object()    # marks a key without a default
+#: Marks a key without a default (``Table.read(name, REQUIRED, ...)``); public for other TOML readers
+#: of the same style (the seed-001 reproduction's spec).
+REQUIRED = object()
 
 _C99_KEYWORDS = frozenset("""
     auto break case char const continue default do double else enum extern float for goto if inline int
@@ -227,10 +237,10 @@ def spec_from_dict(data, source=None) -> Spec:
     SpecError
         On the first problem found, naming ``source``, the dotted key path and what is wrong.
     """
-    r = _Reader(source)
-    top = _Table(r, data, "", _TOP_KEYS)
-    name = top.read("name", _REQUIRED, r.identifier)
-    sample_time = top.read("sample_time", _REQUIRED, r.number, above=0.0)
+    r = Reader(source)
+    top = Table(r, data, "", _TOP_KEYS)
+    name = top.read("name", REQUIRED, r.identifier)
+    sample_time = top.read("sample_time", REQUIRED, r.number, above=0.0)
     plant = _plant(r, top.table("plant", required=True))
     disturbance = top.table("disturbance", ("model",)).read(
         "model", "input", r.string, choices=("input", "output", "none"))
@@ -239,13 +249,15 @@ def spec_from_dict(data, source=None) -> Spec:
     estimator = _estimator(r, top.table("estimator", ("kind", "process_noise", "disturbance_noise",
                                                       "measurement_noise")), plant, nd)
     explicit = _explicit(r, top.table("explicit", ("max_regions", "box")), plant, mpc, disturbance)
-    codegen_table = top.table("codegen", ("real", "max_table_bytes", "lattice_laws"))
+    codegen_table = top.table("codegen", ("real", "max_table_bytes", "lattice_laws", "max_seconds"))
     codegen = CodegenSpec(real=codegen_table.read("real", "double", r.string, choices=("double", "float")),
                           max_table_bytes=codegen_table.read("max_table_bytes", 4194304, r.integer,
                                                              at_least=1),
                           lattice_laws=codegen_table.read("lattice_laws", 1, r.integer, at_least=1,
                                                           at_most=LATTICE_BITS)
-                          if codegen_table.has("lattice_laws") else None)
+                          if codegen_table.has("lattice_laws") else None,
+                          max_seconds=codegen_table.read("max_seconds", None, r.number, above=0.0)
+                          if codegen_table.has("max_seconds") else None)
     return Spec(name=name, sample_time=sample_time, plant=plant, mpc=mpc, disturbance=disturbance,
                 estimator=estimator, explicit=explicit, codegen=codegen,
                 source=None if source is None else str(source), raw=copy.deepcopy(dict(data)))
@@ -284,12 +296,12 @@ def _plant(r, table) -> PlantSpec:
 
 def plant_matrices(r, table):
     """The required A (square), B and C of a plant table, their sizes checked against each other."""
-    A = table.read("A", _REQUIRED, r.matrix)
+    A = table.read("A", REQUIRED, r.matrix)
     nx = A.shape[0]
     if A.shape[1] != nx:
         r.fail(table.key("A"), f"must be square (nx x nx), got {nx} x {A.shape[1]}")
-    B = table.read("B", _REQUIRED, r.matrix, rows=nx, why="nx, from A")
-    C = table.read("C", _REQUIRED, r.matrix, cols=nx, why="nx, from A")
+    B = table.read("B", REQUIRED, r.matrix, rows=nx, why="nx, from A")
+    C = table.read("C", REQUIRED, r.matrix, cols=nx, why="nx, from A")
     return A, B, C
 
 
@@ -329,7 +341,7 @@ def _mpc(r, table, plant) -> MPCSpec:
     output_limits = []
     by_output = limits.read("outputs", {}, r.by_name, universe=plant.outputs, what="output")
     for name in sorted(by_output, key=plant.outputs.index):
-        limit = _Table(r, by_output[name], limits.key(f"outputs.{name}"), ("min", "max", "soft"))
+        limit = Table(r, by_output[name], limits.key(f"outputs.{name}"), ("min", "max", "soft"))
         y_min = limit.read("min", -math.inf, r.number, infinite="-")
         y_max = limit.read("max", math.inf, r.number, infinite="+")
         if math.isinf(y_min) and math.isinf(y_max):
@@ -361,8 +373,8 @@ def _explicit(r, table, plant, mpc, disturbance) -> ExplicitSpec:
     box = table.table("box", _BOX_KEYS)
     bounds = []     # (lo, hi) per theta component, in Spec.theta_names order
 
-    states = _Table(r, box.get("state"), box.key("state"), plant.states, what="state")
-    bounds += [states.read(name, _REQUIRED, r.box_entry) for name in plant.states]
+    states = Table(r, box.get("state"), box.key("state"), plant.states, what="state")
+    bounds += [states.read(name, REQUIRED, r.box_entry) for name in plant.states]
 
     if disturbance == "none":
         if box.has("disturbance"):
@@ -384,10 +396,10 @@ def _explicit(r, table, plant, mpc, disturbance) -> ExplicitSpec:
     tracked = tuple(plant.outputs[i] for i in mpc.tracked)
     output_limits = {plant.outputs[limit.output]: (limit.min, limit.max) for limit in mpc.output_limits
                      if np.isfinite(limit.min) and np.isfinite(limit.max)}
-    references = _Table(r, box.get("reference", {}), box.key("reference"), tracked, what="tracked output")
+    references = Table(r, box.get("reference", {}), box.key("reference"), tracked, what="tracked output")
     for name in tracked:
         if name in references.data:
-            bounds.append(references.read(name, _REQUIRED, r.box_entry))
+            bounds.append(references.read(name, REQUIRED, r.box_entry))
         elif name in output_limits:
             bounds.append(output_limits[name])
         else:
@@ -429,7 +441,7 @@ def _did_you_mean(word, options) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-class _Table:
+class Table:
     """One TOML table being read: its content and dotted path; unknown keys are rejected.
 
     ``what`` names the keys in messages ("unknown state 'x'"); by default they are keys.
@@ -454,10 +466,10 @@ class _Table:
     def has(self, name) -> bool:
         return name in self.data
 
-    def get(self, name, default=_REQUIRED):
+    def get(self, name, default=REQUIRED):
         if name in self.data:
             return self.data[name]
-        if default is _REQUIRED:
+        if default is REQUIRED:
             self.reader.fail(self.key(name), "required key is missing")
         return default
 
@@ -465,11 +477,11 @@ class _Table:
         """``convert(value, key, **options)`` of the value at ``name`` (or ``default``)."""
         return convert(self.get(name, default), self.key(name), **options)
 
-    def table(self, name, allowed=None, *, required=False) -> _Table:
-        return _Table(self.reader, self.get(name, _REQUIRED if required else {}), self.key(name), allowed)
+    def table(self, name, allowed=None, *, required=False) -> Table:
+        return Table(self.reader, self.get(name, REQUIRED if required else {}), self.key(name), allowed)
 
 
-class _Reader:
+class Reader:
     """Typed conversions of spec values; each raises SpecError(message, source, key) on a bad value."""
 
     def __init__(self, source):
@@ -562,7 +574,7 @@ class _Reader:
 
     def by_name(self, value, key, *, universe, what) -> Mapping:
         """A table keyed by names from ``universe``."""
-        return _Table(self, value, key, universe, what=what).data
+        return Table(self, value, key, universe, what=what).data
 
     def per_item(self, value, key, *, names, at_least=None, infinite=None, where="") -> np.ndarray:
         """One number for every item, or an array with one number per item of ``names``."""
@@ -640,7 +652,7 @@ class _Reader:
         """One box entry for all ``names``, or a table by name (each required unless in ``defaults``)."""
         if not isinstance(value, Mapping):
             return [self.box_entry(value, key)] * len(names)
-        table = _Table(self, value, key, names, what=what)
+        table = Table(self, value, key, names, what=what)
         defaults = defaults or {}
         bounds = []
         for name in names:

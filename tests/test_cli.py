@@ -7,8 +7,7 @@ import sys
 
 import pytest
 
-from empc.cli import main
-
+from empc.cli.main import main
 
 SPEC = """\
 name = "small"
@@ -207,3 +206,23 @@ def test_budgets_are_one_line(tmp_path, capsys, table, line):
     message = one_line_error(*run(capsys, "compile", bad, "-o", tmp_path / "out"))
     assert line in message
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("where", ["spec", "option"])
+def test_a_compile_past_its_time_limit_is_one_line(tmp_path, capsys, where):
+    """codegen.max_seconds and --max-seconds end the compile with one line; nothing is written."""
+    spec = tmp_path / "limited.toml"
+    table = "[codegen]\nmax_seconds = 1e-6\n" if where == "spec" else ""
+    spec.write_text(SPEC.replace("[explicit.box]", table + "\n[explicit.box]"), encoding="utf-8")
+    option = ["--max-seconds", "1e-6"] if where == "option" else []
+    line = one_line_error(*run(capsys, "compile", spec, "-o", tmp_path / "out", *option))
+    assert ("codegen.max_seconds" if where == "spec" else "max_seconds") in line and "stopped after" in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_max_seconds_must_be_positive(tmp_path, spec_file, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["compile", str(spec_file), "-o", str(tmp_path / "out"), "--max-seconds", "0"])
+    assert stop.value.code == 2
+    assert "--max-seconds: expected a positive number of seconds, got '0'" in capsys.readouterr().err
+

@@ -3,6 +3,7 @@ determinism; the committed generated/ folders; the atomic output folder."""
 
 import ast
 import copy
+import dataclasses
 import hashlib
 import json
 import math
@@ -15,18 +16,18 @@ import numpy as np
 import pytest
 
 import empc
-from empc.codegen import _double, _single, coverage_entry, render, spec_from_json, spec_to_json
-from empc.output import OutputError, read_manifest, write_folder
-from empc.estimator import ReferenceController, kalman_filter
+from conftest import linear
+from empc.codegen.manifest import coverage_entry, spec_from_json, spec_to_json
+from empc.codegen.output import OutputError, read_manifest, write_folder
+from empc.codegen.render import _double, _single, render
 from empc.formulation import build_mpqp
-from empc.model import plant_model
 from empc.mpqp import solve_mpqp, solve_qp
 from empc.mpqp.coverage import certify_coverage
+from empc.plant.estimator import ReferenceController, kalman_filter
+from empc.plant.model import plant_model
 from empc.spec import load_spec, spec_from_dict
 from empc.tree import build_tree
-from empc.verify import CController, build_shared_library, import_generated
-
-from test_estimator import linear
+from empc.verify.check import CController, build_shared_library, import_generated
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ("cartpole_2n", "cartpole_1n")
@@ -364,6 +365,39 @@ def test_rendered_files(cartpole):
     assert "typedef double cartpole_2n_real;" in files["cartpole_2n.h"].decode()
 
 
+def _chain_tree(tree, n_nodes):
+    """A tree of n_nodes tests in a chain (each always true, to the next node; the last to law 0)."""
+    left = np.append(np.arange(1, n_nodes), -1)
+    return dataclasses.replace(tree, node_a=np.tile(np.eye(tree.n_theta)[0], (n_nodes, 1)),
+                               node_b=np.full(n_nodes, 1e300), node_left=left,
+                               node_right=np.full(n_nodes, -1), root=0)
+
+
+def test_large_tables_refuse_a_narrow_int(cartpole, tmp_path):
+    """Offsets past 32767 (C's guaranteed INT_MAX): the C says so and refuses a target whose int is narrower;
+    smaller tables carry no such guard (generated/ stays as it was)."""
+    from empc.verify.check import C_FLAGS, find_compiler
+
+    assert "INT_MAX" not in cartpole.files["cartpole_2n.c"].decode()
+    big = _chain_tree(cartpole.tree, 40_000 // cartpole.tree.n_theta + 1)
+    source = tmp_path / "cartpole_2n.c"
+    files = render(cartpole.spec, big, cartpole.kf)
+    for name, content in files.items():
+        (tmp_path / name).write_bytes(content)
+    assert "#if INT_MAX < " in source.read_text()
+    cc = find_compiler()
+    subprocess.run([cc, *C_FLAGS, "-c", "-o", str(tmp_path / "ok.o"), str(source)], check=True, capture_output=True)
+    narrow = tmp_path / "narrow"
+    narrow.mkdir()
+    (narrow / "limits.h").write_text("#define INT_MAX 32767\n")            # a 16-bit int target
+    result = subprocess.run([cc, *C_FLAGS, "-I", str(narrow), "-c", "-o", str(tmp_path / "no.o"), str(source)],
+                            capture_output=True, text=True)
+    assert result.returncode != 0 and "beyond this target's INT_MAX" in result.stderr
+    c = import_generated(tmp_path / "cartpole_2n.py")
+    theta = np.zeros(big.n_theta)
+    assert c.evaluate(theta)[0] == pytest.approx(big.u0(theta))
+
+
 def test_manifest(cartpole):
     m = json.loads(cartpole.files["manifest.json"])
     spec, tree = cartpole.spec, cartpole.tree
@@ -407,6 +441,7 @@ def test_number_formats():
         _single(1e39)
 
 
+@pytest.mark.slow
 def test_compile_is_deterministic(tmp_path, cartpole):
     """empc.compile from the spec file gives the same bytes as the fixture's own pipeline run, and on two
     jobs (the enumerator's worker thread) the same as on one."""
@@ -443,7 +478,7 @@ def test_compile_reproduces_generated(tmp_path):
     folder byte for byte."""
     env = {**os.environ, "OPENBLAS_CORETYPE": REFERENCE_BLAS}
     for name in EXAMPLES:
-        run = subprocess.run([sys.executable, "-m", "empc.cli", "compile", str(ROOT / "examples" / f"{name}.toml"),
+        run = subprocess.run([sys.executable, "-m", "empc", "compile", str(ROOT / "examples" / f"{name}.toml"),
                               "-o", str(tmp_path), "--jobs", "1"], env=env, capture_output=True, text=True)
         assert run.returncode == 0, run.stderr
         assert _folder_bytes(tmp_path / name) == _folder_bytes(ROOT / "generated" / name), name
@@ -574,7 +609,7 @@ int main(void)
 
 def test_c_program_and_no_writable_globals(cartpole, tmp_path):
     """A separate C99 translation unit uses the header; the object file has no writable data."""
-    from empc.verify import C_FLAGS, find_compiler
+    from empc.verify.check import C_FLAGS, find_compiler
 
     cc = find_compiler()
     (tmp_path / "main.c").write_text(MAIN_C)
@@ -599,8 +634,8 @@ def test_c_program_and_no_writable_globals(cartpole, tmp_path):
 def test_online_reference_at_a_degenerate_theta():
     """u_prev exactly on its bound (a saturated closed loop): the verification reference (clarabel,
     polished on its active set) agrees with the independent cvxpy formulation of the MPC."""
-    from empc.online import solve_online
-    from empc.verify import online_u0
+    from empc.verify.check import online_u0
+    from empc.verify.online import solve_online
 
     spec = load_spec(ROOT / "examples" / "cartpole_1n.toml")
     problem = build_mpqp(spec)

@@ -6,13 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from conftest import PROBLEMS, box_qp_in_2d, example, random_mpqp
 from empc import build_mpqp, solve_mpqp
 from empc.mpqp import Partition, solve_qp
 from empc.mpqp.coverage import certify_coverage
-
-from test_formulation import example
-from test_mpqp import box_qp_in_2d, random_mpqp
-from test_robustness import PROBLEMS
 
 CASES = {
     **PROBLEMS,

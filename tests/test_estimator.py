@@ -1,7 +1,6 @@
-"""empc.estimator: the steady-state Kalman filter on the disturbance-augmented plant, and the reference
+"""empc.plant.estimator: the steady-state Kalman filter on the disturbance-augmented plant, and the reference
 controller loop."""
 
-import copy
 import tomllib
 from pathlib import Path
 
@@ -9,43 +8,14 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
+from conftest import linear
 from empc.errors import SpecError
-from empc.estimator import ReferenceController, augmented_model, kalman_filter
-from empc.model import plant_model
+from empc.plant.estimator import ReferenceController, augmented_model, kalman_filter
+from empc.plant.model import plant_model
 from empc.spec import spec_from_dict
 
 EXAMPLE = tomllib.loads((Path(__file__).resolve().parent.parent / "examples" / "cartpole_2n.toml")
                         .read_text(encoding="utf-8"))
-
-LINEAR = {
-    "name": "lin",
-    "sample_time": 0.1,
-    "plant": {"model": "linear", "time": "discrete",
-              "A": [[0.9, 0.2, 0.0], [0.0, 0.7, 0.1], [0.0, 0.0, 0.5]],
-              "B": [[0.0], [0.3], [1.0]], "C": [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]},
-    "mpc": {"prediction_horizon": 5, "control_horizon": 2,
-            "weights": {"outputs": {"y1": 1.0}, "input_rate": 0.1},
-            "references": {"tracked": ["y1"]}, "limits": {"input": [-1.0, 1.0]}},
-    "disturbance": {"model": "input"},
-    "estimator": {"process_noise": 1e-3, "disturbance_noise": 1e-1, "measurement_noise": [1e-3, 2e-3]},
-    "explicit": {"box": {"state": {"x1": 2.0, "x2": 2.0, "x3": 2.0}, "disturbance": 0.5,
-                         "reference": {"y1": 1.0}}},
-}
-
-
-def linear(**changes):
-    """The LINEAR spec with keys replaced (``a__b=value``; None removes the key)."""
-    data = copy.deepcopy(LINEAR)
-    for path, value in changes.items():
-        *parents, last = path.split("__")
-        table = data
-        for key in parents:
-            table = table.setdefault(key, {})
-        if value is None:
-            table.pop(last, None)
-        else:
-            table[last] = value
-    return spec_from_dict(data)
 
 
 def converged_gain(A, C, Q, R, steps=20000):

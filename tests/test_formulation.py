@@ -1,31 +1,15 @@
 """empc.formulation: the condensed mpQP against the independent online MPC, the LQR, and explicitly."""
 
-import copy
-import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
+from conftest import EXAMPLES, example
 from empc import build_mpqp, load_spec, solve_mpqp, solve_qp
-from empc.online import OnlineMPC
 from empc.spec import spec_from_dict
-from empc.verify import sample_partition
-
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-
-
-def example(name, **changes):
-    """An example spec with some keys replaced (dotted paths)."""
-    data = tomllib.loads((EXAMPLES / f"{name}.toml").read_text(encoding="utf-8"))
-    for path, value in changes.items():
-        *parents, last = path.split(".")
-        table = data
-        for key in parents:
-            table = table.setdefault(key, {})
-        table[last] = value
-    return spec_from_dict(copy.deepcopy(data))
+from empc.verify.check import sample_partition
+from empc.verify.online import OnlineMPC
 
 
 def linear_spec(A, B, *, N, Nu, u_limit=None, x_limit=None, du_weight=0.0, terminal="none", box=1.0,

@@ -1,8 +1,8 @@
 """Fuzzing the product users hold and its front door: the generated controller (Python and C, the C built
-with AddressSanitizer and UndefinedBehaviorSanitizer) against DESIGN.md's "Generated controller"
+with AddressSanitizer and UndefinedBehaviorSanitizer) against docs/design.md's "Generated controller"
 contract, and the spec loader against "every bad input is a SpecError".
 
-Invariants (DESIGN.md): status in {0, 1, 2}; status 2 exactly when an input is NaN/Inf; u finite and
+Invariants (docs/design.md): status in {0, 1, 2}; status 2 exactly when an input is NaN/Inf; u finite and
 within [U_MIN, U_MAX]; status 0 only inside Theta_f; a controller's estimate is not poisoned by a bad
 measurement. Hypothesis runs derandomised without an example database; numpy draws use fixed seeds.
 """
@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 import empc
 from empc.errors import SpecError
 from empc.spec import Spec, load_spec, spec_from_dict
-from empc.verify import C_FLAGS, find_compiler, import_generated
+from empc.verify.check import C_FLAGS, find_compiler, import_generated
 
 ROOT = Path(__file__).resolve().parent.parent
 FOLDER = ROOT / "generated" / "cartpole_2n"
@@ -371,6 +371,7 @@ def fuzz_thetas(law, dtype, n, seed):
     return np.concatenate([near, single, mixed])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_c_evaluate_fuzz_under_sanitizers(harnesses, law, py, real):
     exes, build = harnesses
@@ -597,6 +598,7 @@ class Failures:
                          for kind, (n, text) in sorted(self.kinds.items()))
 
 
+@pytest.mark.slow
 def test_spec_loader_mutated_dicts():
     seen, failures = Counter(), Failures()
 
@@ -618,6 +620,7 @@ def test_spec_loader_mutated_dicts():
     assert seen["cases"] >= 2000 and seen["Spec"] >= 50 and seen["SpecError"] >= 1000, seen
 
 
+@pytest.mark.slow
 def test_spec_loader_arbitrary_values():
     seen, failures = Counter(), Failures()
 
@@ -684,6 +687,7 @@ def toml_texts(draw):
     return kind, text.encode("utf-8", "surrogatepass")
 
 
+@pytest.mark.slow
 def test_spec_loader_toml_text():
     seen, failures = Counter(), Failures()
     with tempfile.TemporaryDirectory(prefix="empc-fuzz-") as folder:

@@ -1,11 +1,16 @@
-"""empc.model: the cart-pole linearisation, zero-order hold and the disturbance models."""
+"""empc.plant.model: the cart-pole linearisation, zero-order hold and the disturbance models."""
 
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from empc.model import (CARTPOLE_DEFAULTS, cartpole_derivative, cartpole_linearisation, plant_model,
-                        zero_order_hold)
+from empc.plant.model import (
+    CARTPOLE_DEFAULTS,
+    cartpole_derivative,
+    cartpole_linearisation,
+    plant_model,
+    zero_order_hold,
+)
 from empc.spec import spec_from_dict
 
 

@@ -12,35 +12,15 @@ from scipy.linalg import solve_discrete_are
 from scipy.optimize import linprog
 from threadpoolctl import threadpool_info
 
+from conftest import assert_matches_online, box_qp_in_2d, random_mpqp
 from empc import MPQP, MPQPError, solve_mpqp, solve_qp
 from empc import tolerances as tol
 from empc.blas import one_blas_thread
 from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import polytope, solver
 from empc.mpqp.kernel import KERNEL, Explorer
-from empc.verify import sample_partition
 
 POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
-
-
-def random_mpqp(n_z, m, n_theta, seed, partly_feasible=False):
-    """A random strictly convex mpQP in [-1, 1]^n_theta; theta = 0 is feasible (b > 0). With
-    ``partly_feasible`` the offsets are small and the parameter dependence large, so that the
-    constraint polytope in z empties out over part of the box."""
-    rng = np.random.default_rng(seed)
-    M = rng.standard_normal((n_z, n_z))
-    b = rng.uniform(0.05, 0.5, m) if partly_feasible else rng.uniform(0.5, 1.5, m)
-    B = (2.0 if partly_feasible else 1.0) * rng.standard_normal((m, n_theta))
-    return MPQP(M @ M.T + 0.1 * np.eye(n_z), np.zeros(n_z), rng.standard_normal((n_z, n_theta)),
-                rng.standard_normal((m, n_z)), b, B, -np.ones(n_theta), np.ones(n_theta))
-
-
-def assert_matches_online(partition, samples=2000, seed=1):
-    """The QP is feasible exactly where locate finds a region, and z agrees with the online QP there."""
-    report = sample_partition(partition, samples, seed=seed)
-    assert report["mismatches"] == 0, report
-    assert report["max_error"] <= 1e-6, report
-    return report
 
 
 # -- the standard form -------------------------------------------------------------------------------
@@ -118,7 +98,8 @@ def test_bemporad_2002_example(box, regions):
 
 # -- random problems -----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("n_z, m, n_theta, seed", [(2, 4, 2, 0), (3, 8, 2, 1), (4, 10, 3, 2), (3, 12, 2, 4)])
+@pytest.mark.parametrize("n_z, m, n_theta, seed", [(2, 4, 2, 0), pytest.param(3, 8, 2, 1, marks=pytest.mark.slow),
+                                                   pytest.param(4, 10, 3, 2, marks=pytest.mark.slow), (3, 12, 2, 4)])
 def test_random_mpqp_matches_online_qp(n_z, m, n_theta, seed):
     partition = solve_mpqp(random_mpqp(n_z, m, n_theta, seed))
     assert_matches_online(partition)
@@ -179,16 +160,6 @@ def test_progress_is_reported(monkeypatch):
 
 # -- degenerate problems -----------------------------------------------------------------------------
 
-def box_qp_in_2d(extra_A=(), extra_b=(), extra_B=(), duplicate=False):
-    """min 1/2 |z|^2 - theta'z over |z_i| <= 1 (plus extra rows), theta in [-2, 2]^2: z* = clip(theta)."""
-    A = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], *extra_A]
-    b = [1.0] * 4 + list(extra_b)
-    B = [[0.0, 0.0]] * 4 + list(extra_B)
-    if duplicate:
-        A, b, B = A + A[:2], b + b[:2], B + B[:2]
-    return MPQP(np.eye(2), np.zeros(2), -np.eye(2), A, b, B, -2 * np.ones(2), 2 * np.ones(2))
-
-
 @pytest.mark.parametrize("case", ["duplicated rows", "weakly redundant at a vertex", "three through a point",
                                   "parallel in z", "weakly active everywhere"])
 def test_degenerate_problems_have_no_holes(case):
@@ -234,6 +205,7 @@ def test_degenerate_clip_law_is_exact():
     assert partition.locate([np.nan, 0.0]) is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", [random_mpqp(4, 14, 3, seed=8), random_mpqp(3, 12, 5, seed=9),
                                      box_qp_in_2d(extra_A=[[1.0, 1.0]], extra_b=[2.0], extra_B=[[0.0, 0.0]])],
                          ids=["n=3", "n=5", "degenerate"])
@@ -254,6 +226,7 @@ def test_qhull_and_lp_minimal_forms_give_the_same_partition(problem, monkeypatch
     assert_matches_online(with_qhull)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", [random_mpqp(4, 14, 3, seed=8), random_mpqp(3, 16, 7, seed=10),
                                      box_qp_in_2d(extra_A=[[1.0, 1.0]], extra_b=[2.0], extra_B=[[0.0, 0.0]])],
                          ids=["n=3", "n=7", "degenerate"])
@@ -323,6 +296,7 @@ def chebyshev_radius(G, g):
     return -res.fun
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(REGION_CASES))
 def test_compiled_region_is_the_python_region(case):
     """critical_region in C against the enumerator's Python for the same active sets: every region of
@@ -376,6 +350,7 @@ EXPLORATION_CASES["pop_mpqp1_017"] = pop_problem(16)
 CALLBACKS = ("_finish", "_cover", "_width")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(EXPLORATION_CASES))
 def test_compiled_exploration_is_the_python_one(case, monkeypatch):
     """The exploration in C (_explore.c) and the enumerator's Python loop, both with the kernel's
@@ -413,6 +388,7 @@ def _threads():
 THREAD_CASES = dict(EXPLORATION_CASES, pop_mpqp1_088=pop_problem(87))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(THREAD_CASES))
 def test_worker_threads_give_the_same_partition(case):
     """solve_mpqp(jobs=N): worker threads compute regions ahead of the exploration's loop, and the

@@ -1,4 +1,4 @@
-"""empc.online: the reference MPC solved online, checked against LQR and against its own constraints."""
+"""empc.verify.online: the reference MPC solved online, checked against LQR and against its own constraints."""
 
 import copy
 import tomllib
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from empc.model import plant_model
-from empc.online import OnlineMPC, solve_online
+from empc.plant.model import plant_model
 from empc.spec import spec_from_dict
+from empc.verify.online import OnlineMPC, solve_online
 
 EXAMPLE = tomllib.loads((Path(__file__).resolve().parent.parent / "examples" / "cartpole_2n.toml")
                         .read_text(encoding="utf-8"))

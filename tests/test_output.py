@@ -1,6 +1,6 @@
 """The output folder of empc compile: never half-written, never lost, never someone else's.
 
-DESIGN.md, "Errors": output goes to a temporary folder beside the target and is moved into place only
+docs/design.md, "Errors": output goes to a temporary folder beside the target and is moved into place only
 when complete; a failed or interrupted compile leaves the previous folder byte-identical.
 """
 
@@ -15,9 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from empc import codegen, output
-from empc.cli import main
-from empc.output import OutputError, write_folder
+from empc import compiler as codegen
+from empc.cli.main import main
+from empc.codegen import output
+from empc.codegen.output import OutputError, write_folder
 from empc.spec import spec_from_dict
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -312,6 +313,7 @@ def previous(tmp_path_factory):
     return fast, slow, out, snapshot(out / "cp")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [0.2, 1.5, 3.5])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
 def test_killed_compile_keeps_the_previous_folder(previous, sig, delay):
@@ -343,6 +345,7 @@ def test_killed_compile_keeps_the_previous_folder(previous, sig, delay):
     assert sorted(p.name for p in out.iterdir() if output.TEMP_MARKER not in p.name) == ["cp"]
 
 
+@pytest.mark.slow
 def test_compile_after_kills_replaces_and_cleans(previous, tmp_path):
     """After the kills, a complete compile replaces the folder and leaves no temporary folder, also
     when a killed compile left one (made here as a SIGKILL during the write would leave it)."""
@@ -363,6 +366,7 @@ def test_compile_after_kills_replaces_and_cleans(previous, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["cp"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
 def test_killed_near_the_end_gives_the_old_or_the_new_folder(previous, tmp_path, sig):
     """Killed at moments spread over a whole (short) compile, up to its write: the folder is always

@@ -15,8 +15,15 @@ from scipy.spatial import cKDTree
 from empc import tolerances as tol
 from empc.mpqp import polytope as polytope_module
 from empc.mpqp.kernel import KERNEL
-from empc.mpqp.polytope import (LPCounter, _close_pairs, _implied_in_box, chebyshev, hyperplane_basis,
-                                minimal_form, unique_rows)
+from empc.mpqp.polytope import (
+    LPCounter,
+    _close_pairs,
+    _implied_in_box,
+    chebyshev,
+    hyperplane_basis,
+    minimal_form,
+    unique_rows,
+)
 from empc.mpqp.solver import piece_minus
 
 
@@ -219,7 +226,7 @@ def test_kernel_facet_ball_matches_highs(n):
 
 @pytest.mark.parametrize("method", ["kernel", "qhull", "python"])
 @pytest.mark.parametrize("in_box", [False, True])
-@pytest.mark.parametrize("n", [2, 4, 6, 8])
+@pytest.mark.parametrize("n", [2, 4, pytest.param(6, marks=pytest.mark.slow), pytest.param(8, marks=pytest.mark.slow)])
 def test_minimal_form_matches_highs(n, in_box, method, monkeypatch):
     """Redundant and weakly redundant rows (one through a vertex of the others): a row is kept
     exactly when some point of the others' polytope lies more than 1e-9 beyond it (the polytopes lie
@@ -253,7 +260,7 @@ def test_the_kernel_is_built():
     assert KERNEL is not None
 
 
-@pytest.mark.parametrize("names", [("mpqp/_lp.c", "mpqp/_explore.c"), ("_tree.c",)])
+@pytest.mark.parametrize("names", [("mpqp/native/lp.c", "mpqp/native/explore.c"), ("tree/native/tree.c",)])
 def test_the_kernel_compiles_warning_free(tmp_path, names):
     # the enumerator's kernel and the tree's sweep
     package = Path(polytope_module.__file__).parent.parent
@@ -289,6 +296,7 @@ def test_kernel_lp_matches_highs_and_certifies_its_optimum(n):
         assert y @ b == pytest.approx(expected, abs=1e-8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("in_box", [False, True])
 def test_minimal_form_of_many_rows_matches_highs(in_box):
     """1,300 rows in 3-D (the rays and the box test in blocks of 512 rows, as for a large Theta_f):

@@ -1,4 +1,4 @@
-"""empc.robust: the LMI MPCs of seed 001, their certificates, the lower bound, and ``empc robust``."""
+"""empc.papers.robust_lmi: the LMI MPCs of seed 001, their certificates, the lower bound, and ``empc robust``."""
 
 import dataclasses
 import json
@@ -7,9 +7,17 @@ import warnings
 import numpy as np
 import pytest
 
-from empc.cli import main
-from empc.robust import (CONTROLLERS, MPDC, Nonlinearity, Problem, _cost_and_gradient, lipschitz_on_box,
-                         lower_bound, simulate)
+from empc.cli.main import main
+from empc.papers.robust_lmi import (
+    CONTROLLERS,
+    MPDC,
+    Nonlinearity,
+    Problem,
+    _cost_and_gradient,
+    lipschitz_on_box,
+    lower_bound,
+    simulate,
+)
 
 Ap = np.array([[0.9, 0.8, 0.1], [-0.1, 0.7, 0.2], [-0.2, -0.4, -0.2]])
 Bp = np.array([[0.0], [0.0], [1.0]])
@@ -180,6 +188,7 @@ steps = 6
 """
 
 
+@pytest.mark.slow
 def test_cli_json_schema_and_figures(tmp_path, capsys):
     spec = tmp_path / "tiny.toml"
     spec.write_text(SPEC)
@@ -230,7 +239,7 @@ def test_cli_missing_file(tmp_path, capsys):
 
 
 def test_paper_spec_is_the_printed_example():
-    from empc.robust import load_robust_spec
+    from empc.papers.robust_lmi import load_robust_spec
 
     spec = load_robust_spec("examples/mpdc_paper.toml")
     assert spec.problem.Lp == 0.5 and spec.problem.u_max == 0.5 and spec.nonlinearity == Nonlinearity("paper", 1.0)

@@ -7,11 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from empc import MPQP, build_mpqp, solve_mpqp
+from conftest import PROBLEMS
+from empc import MPQP, solve_mpqp
 from empc.mpqp.coverage import certify_coverage
-from empc.verify import sample_partition
-
-from test_formulation import example
+from empc.verify.check import sample_partition
 
 
 def overlap_fraction(partition, samples=3000, seed=3):
@@ -22,37 +21,7 @@ def overlap_fraction(partition, samples=3000, seed=3):
     return np.mean([np.count_nonzero(partition.violations(t) < -1e-9) > 1 for t in thetas])
 
 
-def ill_conditioned(condition):
-    rng = np.random.default_rng(0)
-    Q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
-    H = Q @ np.diag(np.logspace(0, -np.log10(condition), 4)) @ Q.T
-    return MPQP(H, np.zeros(4), rng.standard_normal((4, 2)), np.vstack([np.eye(4), -np.eye(4)]), np.ones(8),
-                np.zeros((8, 2)), -np.ones(2), np.ones(2))
-
-
-def projection(A, b, box=2.0, scale=(1.0, 1.0)):
-    """min 1/2 |z - S theta|^2 over A z <= b: the projection of S theta onto a polygon."""
-    S = np.diag(scale)
-    return MPQP(np.eye(2), np.zeros(2), -S, A, b, np.zeros((len(b), 2)), -box / np.diag(S), box / np.diag(S))
-
-
-BOX = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-
-PROBLEMS = {
-    "cond(H) = 1e8": lambda: ill_conditioned(1e8),
-    "near-parallel rows (1e-7)": lambda: projection(np.vstack([BOX, [[1.0, 1e-7], [1.0, 1.0]]]),
-                                                    np.array([1, 1, 1, 1, 1, 1.5])),
-    "parameters scaled 1e-3 and 1e3": lambda: projection(BOX, np.ones(4), scale=(1e-3, 1e3)),
-    "nearly empty region (1e-6)": lambda: projection(np.vstack([BOX, [[1.0, 1.0]]]),
-                                                     np.array([1, 1, 1, 1, 2 - 1e-6])),
-    "weakly active everywhere": lambda: MPQP(np.eye(2), np.zeros(2), -np.eye(2), BOX, np.array([0, 1, 1, 1.0]),
-                                             np.array([[1.0, 0], [0, 0], [0, 0], [0, 0]]), -np.ones(2),
-                                             np.ones(2)),
-    "cart-pole, N = 40, cond(H) ~ 8e7": lambda: build_mpqp(example("cartpole_2n",
-                                                                   **{"mpc.prediction_horizon": 40})),
-}
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PROBLEMS))
 def test_hard_problems_match_the_online_qp(name):
     partition = solve_mpqp(PROBLEMS[name]())
@@ -66,6 +35,7 @@ def test_hard_problems_match_the_online_qp(name):
 POP_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "data" / "pop_mpqp1.json"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", [12, 40])
 def test_pop_problems_with_split_ratio_tests(index):
     """POP mpQP1 problems with more constraints than variables (34 and 39 rows on 7 and 6 variables):

@@ -1,4 +1,4 @@
-"""empc.simulation, empc.study and empc.cli_simulate: the closed loop on the nonlinear cart-pole."""
+"""empc.sim, empc.papers.cartpole_study and empc.cli.simulate: the closed loop on the nonlinear cart-pole."""
 
 import argparse
 import csv
@@ -10,13 +10,24 @@ import numpy as np
 import pytest
 
 from empc import load_spec
-from empc.codegen import compile as compile_spec
-from empc.output import read_manifest
-from empc.cli_simulate import add_simulate_commands
-from empc.model import plant_model
-from empc.simulation import (DISTURBANCE_TIME, SimulationError, angle_noise_std, c_controller, cartpole_parameters,
-                             input_agreement, online_controller, plant_step, python_controller, reference_at,
-                             simulate, tracking_metrics)
+from empc.cli.simulate import add_simulate_commands
+from empc.codegen.output import read_manifest
+from empc.compiler import compile as compile_spec
+from empc.plant.model import plant_model
+from empc.sim.closed_loop import (
+    DISTURBANCE_TIME,
+    SimulationError,
+    angle_noise_std,
+    c_controller,
+    cartpole_parameters,
+    input_agreement,
+    online_controller,
+    plant_step,
+    python_controller,
+    reference_at,
+    simulate,
+    tracking_metrics,
+)
 from empc.spec import spec_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -155,6 +166,7 @@ def c_2n(tmp_path_factory):
     return c_controller(GENERATED / "cartpole_2n", tmp_path_factory.mktemp("build"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("disturbance_and_noise", [False, True], ids=["clean", "disturbance+noise"])
 def test_explicit_and_online_inputs_agree_over_a_run(spec_2n, c_2n, disturbance_and_noise):
     on = disturbance_and_noise
@@ -256,6 +268,7 @@ def test_cli_simulate_plot(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_study_matrix(tmp_path, capsys):
     """The paper's full matrix: every explicit run (Python and C) gives the online MPC's inputs over the
     whole run, and the paper's qualitative results hold (issue 4's acceptance)."""

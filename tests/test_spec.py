@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from empc.cli import main
+from empc.cli.main import main
 from empc.errors import SpecError
-from empc.model import CARTPOLE_DEFAULTS, plant_model, zero_order_hold
+from empc.plant.model import CARTPOLE_DEFAULTS, plant_model, zero_order_hold
 from empc.spec import load_spec, spec_from_dict
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"

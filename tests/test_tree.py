@@ -15,10 +15,14 @@ import numpy as np
 import pytest
 
 import empc
-import empc.tree
+import empc.tree.build
+import empc.tree.clip
+import empc.tree.kernel
+import empc.tree.nodes
+import empc.tree.split
+import empc.tree.workers
 from empc.errors import BudgetError
-from empc.mpqp import Partition, Region
-from empc.mpqp import polytope
+from empc.mpqp import Partition, Region, polytope
 from empc.mpqp.polytope import LPCounter
 from empc.tree import Tree, build_tree
 
@@ -56,6 +60,9 @@ RANDOM = {"random-2d": (2, 4, 2, 12), "random-3d": (0, 5, 3, 16)}      # seed, n
 LATTICE = {"random-3d-lattice": (7, 6, 3, 20, 1, 8), "cartpole-lattice": (None, None, None, None, 1, 8),
            "random-2u-lattice": (3, 5, 3, 16, 2, 4)}
 
+#: Cases whose partition and tree take tens of seconds to build: their tests run with -m slow.
+SLOW_CASES = {"random-2u-lattice"}
+
 
 @pytest.fixture(scope="module")
 def built():
@@ -82,12 +89,17 @@ def built():
     return get
 
 
-@pytest.fixture(params=[*RANDOM, "cartpole", *LATTICE])
+def _cases(names):
+    """Fixture params of the cases, the slow-to-build ones marked slow."""
+    return [pytest.param(name, marks=pytest.mark.slow) if name in SLOW_CASES else name for name in names]
+
+
+@pytest.fixture(params=_cases([*RANDOM, "cartpole", *LATTICE]))
 def case(request, built):
     return built(request.param)
 
 
-@pytest.fixture(params=list(LATTICE))
+@pytest.fixture(params=_cases(LATTICE))
 def lattice_case(request, built):
     return built(request.param)
 
@@ -189,9 +201,8 @@ def test_depth_random_is_logarithmic(random_case):
 
 def test_depth_cartpole_is_logarithmic_in_its_size(cartpole):
     # One saturated law (u = +-2 N, a third of the regions each) wraps around each unsaturated region,
-    # so a leaf for such a region tests many of its ~16-24 facets (a facet-only tree had depth 33 for
-    # 35 laws). Hyperplanes through the parts of the regions a cell holds separate their facets in
-    # fewer tests: depth 17 when written. We bound it by the tree's own size.
+    # so a leaf for such a region tests many of its ~16-24 facets. Hyperplanes through the parts of
+    # the regions a cell holds separate their facets in fewer tests. We bound it by the tree's own size.
     tree = cartpole.tree
     assert tree.depth <= 4 * math.log2(tree.n_nodes + 1)
     assert tree.depth <= 25
@@ -212,25 +223,24 @@ def path_lengths(tree, thetas):
 
 def test_cartpole_expected_depth_is_small(cartpole):
     # The splits weigh the laws by volume (sample points): the saturated laws fill most of the box,
-    # so a uniform theta reaches its leaf in about 2 tests (7.6 for the facet-only tree), however deep
-    # the thin unsaturated regions lie.
+    # so a uniform theta reaches its leaf in a few tests, however deep the thin unsaturated regions lie.
     tests = path_lengths(cartpole.tree, box_samples(cartpole.problem, SAMPLES, seed=8))
     assert tests.mean() <= 3.0 and tests.max() <= cartpole.tree.depth
     assert tests.mean() <= cartpole.tree.depth / 5
 
 
 def test_cartpole_tree_size(cartpole):
-    # ~3 nodes per region (305 for 99 regions when written): each child keeps only the regions
-    # that meet its cell; a hyperplane that cuts a region sends it to both children.
+    # a few nodes per region: each child keeps only the regions that meet its cell; a hyperplane that
+    # cuts a region sends it to both children.
     assert cartpole.tree.n_nodes <= 5 * len(cartpole.partition)
 
 
 def record_sweeps(patch):
     """The (regions, sampled normals if coarse) of every sweep the tree builds make, as a list."""
     sweeps = []
-    best = empc.tree._Builder._best
-    patch.setattr(empc.tree._Builder, "_best", lambda self, S, V, X, *count:
-                  sweeps.append((len(S), *count)) or best(self, S, V, X, *count))
+    best = empc.tree.build.best_split
+    patch.setattr(empc.tree.build, "best_split", lambda builder, S, V, X, *count:
+                  sweeps.append((len(S), *count)) or best(builder, S, V, X, *count))
     return sweeps
 
 
@@ -254,7 +264,7 @@ def coarse_case():
     problem = random_mpqp(7, 6, 3, 20)
     partition = empc.solve_mpqp(problem)
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(empc.tree, "_EXACT_PARTITION", 64)
+        patch.setattr(empc.tree.build, "_EXACT_PARTITION", 64)
         with pytest.MonkeyPatch.context() as record:
             sweeps = record_sweeps(record)
             case = make_case(problem, np.eye(1, 6), np.zeros((1, 3)), [-0.5], [0.5], partition, lattice_laws=1)
@@ -262,13 +272,14 @@ def coarse_case():
     return case, again, sweeps
 
 
+@pytest.mark.slow
 def test_coarse_splits_locate_the_law(coarse_case):
     # leaves reached through coarse splits (unclipped parts, sampled normals) still hold one law
     case, _, sweeps = coarse_case
     assert len(case.partition) > 64
-    coarse = [s[0] for s in sweeps if s[1:] == (empc.tree._COARSE_DIRECTIONS,)]
+    coarse = [s[0] for s in sweeps if s[1:] == (empc.tree.build._COARSE_DIRECTIONS,)]
     exact = [s[0] for s in sweeps if s[1:] == ()]
-    assert coarse and exact and min(coarse) > empc.tree._EXACT_REGIONS >= max(exact)
+    assert coarse and exact and min(coarse) > empc.tree.build._EXACT_REGIONS >= max(exact)
     assert leaves_hold_located_law(case, case.tree, 5000, seed=9) >= 2000
 
 
@@ -276,19 +287,19 @@ def test_coarse_split_without_progress_is_made_exact(coarse_case, monkeypatch):
     # with the progress threshold at half the regions, some coarse splits are dropped: those nodes
     # clip their parts and sweep exactly, and the leaves still hold the located region's law
     case = coarse_case[0]
-    monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)
-    monkeypatch.setattr(empc.tree, "_COARSE_PROGRESS", 0.5)
+    monkeypatch.setattr(empc.tree.build, "_EXACT_PARTITION", 64)
+    monkeypatch.setattr(empc.tree.build, "_COARSE_PROGRESS", 0.5)
     sweeps = record_sweeps(monkeypatch)
     tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, lattice_laws=1)
     dropped = [(before, size) for before, (size, *count) in zip(sweeps, sweeps[1:])
-               if not count and size > empc.tree._EXACT_REGIONS]
-    assert dropped and all(before == (size, empc.tree._COARSE_DIRECTIONS) for before, size in dropped)
+               if not count and size > empc.tree.build._EXACT_REGIONS]
+    assert dropped and all(before == (size, empc.tree.build._COARSE_DIRECTIONS) for before, size in dropped)
     assert leaves_hold_located_law(case, tree, 2000, seed=11) >= 800
 
 
 def test_coarse_build_bounds_the_worst_case_depth(coarse_case):
     # large partitions split by Tøndel's worst-case criteria (no volume weights): the depth stays
-    # within twice log2 of the laws (37 with the volume weights on this partition)
+    # within twice log2 of the laws
     tree = coarse_case[0].tree
     assert tree.depth <= 2 * np.ceil(np.log2(tree.n_laws))
 
@@ -312,17 +323,19 @@ TREE_ARRAYS = ("node_a", "node_b", "node_left", "node_right", "lattice_first", "
                "term_mask")
 
 
+@pytest.mark.slow
 def test_worker_processes_build_the_same_tree(pop_041):
     # subtrees grown in two and three worker processes, grafted and renumbered: bitwise the tree of one
     # process (which numbers in pre-order), lattice leaves included
     c = pop_041
-    assert len(c.partition) > empc.tree._EXACT_PARTITION and c.tree.n_lattices > 100
+    assert len(c.partition) > empc.tree.build._EXACT_PARTITION and c.tree.n_lattices > 100
     for jobs in (2, 3):
         tree = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, jobs=jobs)
         for name in TREE_ARRAYS:
             assert getattr(tree, name).tobytes() == getattr(c.tree, name).tobytes(), (jobs, name)
 
 
+@pytest.mark.slow
 def test_worker_processes_keep_the_budget(pop_041):
     # a budget the finished tree exceeds stops the build with worker processes too
     c = pop_041
@@ -350,10 +363,10 @@ def test_grafted_subtrees_are_renumbered_in_pre_order(lattice_case):
             return nodes.add_lattice(t.lattice_law[t.lattice_first[leaf]:t.lattice_first[leaf + 1]].tolist(), terms)
         return int(code)
 
-    nodes = empc.tree._Nodes(t.n_theta, n_laws, nu)
+    nodes = empc.tree.nodes.Nodes(t.n_theta, n_laws, nu)
     root = nodes.add(t.node_a[0], t.node_b[0])
     for side, code in ((1, t.node_right[0]), (0, t.node_left[0])):
-        part = empc.tree._Nodes(t.n_theta, n_laws, nu)
+        part = empc.tree.nodes.Nodes(t.n_theta, n_laws, nu)
         (nodes.left, nodes.right)[side][root] = nodes.graft(part, subtree(code, part))
     assert nodes.right[root] == 1 != nodes.left[root]               # grafted out of pre-order
     assert nodes.renumber(root) == 0
@@ -409,9 +422,10 @@ def test_cartpole_regions_share_the_saturated_laws(cartpole):
 
 # -- lattice leaves ---------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_lattice_leaves_shrink_the_tree(lattice_case):
-    # against the exact tree of the same partition (every leaf one law): 3.5-13x fewer nodes and
-    # 1.5-4.7x fewer table bytes when written, about the same worst-case multiply-adds
+    # against the exact tree of the same partition (every leaf one law): a third of the nodes or fewer,
+    # fewer table bytes, about the same worst-case multiply-adds
     c = lattice_case
     exact = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, lattice_laws=1)
     assert exact.n_lattices == 0 and c.tree.n_lattices > 0
@@ -423,9 +437,9 @@ def test_lattice_leaves_shrink_the_tree(lattice_case):
 def test_lattice_leaves_by_default_only_in_large_partitions(cartpole, coarse_case, monkeypatch):
     assert cartpole.tree.n_lattices == 0                     # 99 regions: built exactly
     case = coarse_case[0]
-    monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)  # its 201 regions count as large
+    monkeypatch.setattr(empc.tree.build, "_EXACT_PARTITION", 64)  # its 201 regions count as large
     tree = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max)
-    assert tree.n_lattices > 0 and np.diff(tree.lattice_first).max() <= empc.tree._LATTICE_LAWS
+    assert tree.n_lattices > 0 and np.diff(tree.lattice_first).max() <= empc.tree.build._LATTICE_LAWS
 
 
 def two_box_partition(right_gain, right_offset):
@@ -511,6 +525,7 @@ def test_lattice_leaf_is_the_law_inside_its_parts_not_only_at_their_vertices():
         assert tree.u0(theta)[0] == pytest.approx(law_at(partition, theta), abs=1e-9)
 
 
+@pytest.mark.slow
 def test_lattice_leaves_of_random_continuous_laws_are_the_law():
     # 250 random triangulations of the square (its corners and 1-3 nodes inside) with random node
     # values: in 7 the lattice form over the triangles is off inside a triangle; in one of these
@@ -524,19 +539,20 @@ def test_lattice_leaves_of_random_continuous_laws_are_the_law():
             assert tree.u0(theta)[0] == pytest.approx(law_at(partition, theta), abs=1e-9), seed
 
 
+@pytest.mark.slow
 def test_no_lattice_leaf_holds_a_part_qhull_failed_to_clip(built, monkeypatch):
     # a part whose vertices stay a superset (Qhull fails when clipping it) may not take a lattice form,
     # whose terms need the part's own vertices: with every clip failing, the tree splits those cells
     c = built("random-3d-lattice")
     calls = iter(range(10**9))
-    real = empc.tree.vertices
+    real = empc.tree.clip.vertices
 
     def failing(*args, **kwargs):
         if next(calls) >= len(c.partition):           # the regions' own vertices first, then the clips
-            raise empc.tree.QhullError("refused")
+            raise empc.tree.clip.QhullError("refused")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(empc.tree, "vertices", failing)
+    monkeypatch.setattr(empc.tree.clip, "vertices", failing)
     tree = build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, lattice_laws=8)
     assert tree.n_lattices < c.tree.n_lattices
     for theta in box_samples(c.problem, 2000, seed=12):
@@ -645,6 +661,7 @@ def test_budget_is_exact(random_case):
         build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=floats - 1, real_size=4)
 
 
+@pytest.mark.slow
 def test_budget_is_exact_with_lattice_leaves(lattice_case):
     # the lattice tables count (their narrow types included): the tree's own size passes, one byte less
     # fails; pop_mpqp1_013-like trees have fewer nodes than laws, which the check before building allows
@@ -660,7 +677,7 @@ def test_budget_below_the_smallest_tree_fails_before_building(random_case, monke
     def no_build(*args, **kwargs):
         raise AssertionError("the budget must be checked before the tree is built")
 
-    monkeypatch.setattr(empc.tree, "_Builder", no_build)
+    monkeypatch.setattr(empc.tree.build, "_Builder", no_build)
     c = random_case
     with pytest.raises(BudgetError, match=BUDGET_MESSAGE.format(100)):
         build_tree(c.partition, c.Uz, c.Ut, c.u_min, c.u_max, max_table_bytes=100)
@@ -746,7 +763,7 @@ def test_tree_rejects_children_that_point_back(random_case):
 def test_progress_is_reported(random_case, monkeypatch):
     """About once a second of (here: a clock that jumps 2 s per reading) the build reports its nodes."""
     clock = iter(range(0, 10**6, 2))
-    monkeypatch.setattr(empc.tree.time, "perf_counter", lambda: float(next(clock)))
+    monkeypatch.setattr(empc.tree.build.time, "perf_counter", lambda: float(next(clock)))
     calls = []
     tree = build_tree(random_case.partition, random_case.Uz, random_case.Ut, random_case.u_min,
                       random_case.u_max, progress=calls.append)
@@ -759,7 +776,7 @@ def test_progress_is_reported(random_case, monkeypatch):
 def test_the_tree_kernel_is_built():
     """This install compiled the tree's sweep (optional, like the enumerator's kernel; not missing
     silently here)."""
-    assert empc.tree.KERNEL is not None
+    assert empc.tree.kernel.KERNEL is not None
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -777,9 +794,9 @@ def test_compiled_sweep_is_the_python_sweep(seed, monkeypatch):
     if seed % 2:
         lo, hi = np.round(lo * 4) / 4, np.round(hi * 4) / 4
     none = np.zeros((m, 0))
-    compiled = empc.tree._sweep(lo, hi, law, n_laws, none, np.zeros(0, np.int64))
-    monkeypatch.setattr(empc.tree, "KERNEL", None)
-    python = empc.tree._sweep(lo, hi, law, n_laws, none, np.zeros(0, np.int64))
+    compiled = empc.tree.split.sweep(lo, hi, law, n_laws, none, np.zeros(0, np.int64))
+    monkeypatch.setattr(empc.tree.split, "KERNEL", None)
+    python = empc.tree.split.sweep(lo, hi, law, n_laws, none, np.zeros(0, np.int64))
     assert (compiled is None) == (python is None)
     if k == 1:
         assert python is None
@@ -797,7 +814,7 @@ def test_compiled_extents_are_numpys(seed):
         P = np.round(P * 2) / 2
     first = np.concatenate([[0], np.cumsum(counts)]).astype(np.intc)
     lo, hi = np.empty((P.shape[1], len(counts))), np.empty((P.shape[1], len(counts)))
-    empc.tree.KERNEL.extents(P, first, lo, hi)
+    empc.tree.kernel.KERNEL.extents(P, first, lo, hi)
     assert np.array_equal(lo, np.minimum.reduceat(P, first[:-1], axis=0).T)        # (0.0 and -0.0 equal)
     assert np.array_equal(hi, np.maximum.reduceat(P, first[:-1], axis=0).T)
 
@@ -805,8 +822,8 @@ def test_compiled_extents_are_numpys(seed):
 def test_compiled_sweep_builds_the_same_tree(coarse_case, monkeypatch):
     # the large-partition build (no sample points: every sweep compiled) gives the Python's tree bitwise
     case = coarse_case[0]
-    monkeypatch.setattr(empc.tree, "_EXACT_PARTITION", 64)
-    monkeypatch.setattr(empc.tree, "KERNEL", None)
+    monkeypatch.setattr(empc.tree.build, "_EXACT_PARTITION", 64)
+    monkeypatch.setattr(empc.tree.split, "KERNEL", None)
     python = build_tree(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, lattice_laws=1)
     for name in ("node_a", "node_b", "node_left", "node_right"):
         assert getattr(case.tree, name).tobytes() == getattr(python, name).tobytes()
@@ -828,7 +845,7 @@ def test_ctrl_c_while_the_tree_workers_start_leaves_no_stray_worker(capfd):
     exit ends them: no worker is left, and none prints a traceback of a truncated start (as one did when
     the KeyboardInterrupt came out of the pickling)."""
     with pytest.raises(KeyboardInterrupt):
-        with empc.tree._pool(2, _InterruptedWhileSent()):
+        with empc.tree.workers._pool(2, _InterruptedWhileSent()):
             pytest.fail("the Ctrl-C should end the pool before its body")
     time.sleep(1.0)                         # a worker left behind would print by now
     assert multiprocessing.active_children() == []

@@ -1,8 +1,8 @@
 """Multiparametric QP: the standard form, the enumerator, and the explicit solution."""
 
-from .partition import Partition, Region
-from .problem import MPQP
-from .qp import solve_qp
-from .solver import solve_mpqp
+from empc.mpqp.partition import Partition, Region
+from empc.mpqp.problem import MPQP
+from empc.mpqp.qp import solve_qp
+from empc.mpqp.solver import solve_mpqp
 
 __all__ = ["MPQP", "Partition", "Region", "solve_mpqp", "solve_qp"]

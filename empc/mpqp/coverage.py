@@ -1,4 +1,4 @@
-"""An exact coverage check of a partition over Theta_f (DESIGN.md: the regions cover Theta_f, no hole).
+"""An exact coverage check of a partition over Theta_f (docs/design.md: the regions cover Theta_f, no hole).
 
 Since the regions are closed and Theta_f is convex, a hole (an open set of Theta_f that no region
 covers) is bordered by facets of regions. So it suffices that every facet F of every region R, on the
@@ -24,10 +24,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import QhullError
 
-from .. import tolerances as tol
-from ..blas import one_blas_thread
-from .polytope import LPCounter, chebyshev, same_hyperplane, to_scaled, vertices
-from .qp import solve_qp
+from empc import tolerances as tol
+from empc.blas import one_blas_thread
+from empc.mpqp.polytope import LPCounter, chebyshev, same_hyperplane, to_scaled, vertices
+from empc.mpqp.qp import solve_qp
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
 

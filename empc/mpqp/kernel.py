@@ -1,64 +1,63 @@
-"""The enumerator's compiled kernel (``_lp.c``, ``_explore.c``), called through ctypes: a critical region
+"""The enumerator's compiled kernel (``native/lp.c``, ``native/explore.c``), called through ctypes: a critical region
 in one call (:class:`RegionKernel`), the ratio test's pieces of a facet, the minimal form's LP loop and
 single LPs from a feasible point (Chebyshev balls), and the exploration across the regions' facets
 (:class:`Explorer`), which calls back into the Python for what it leaves.
 
-``_lp`` is an optional extension module, built by ``pip install`` where a C compiler is available;
-without it :data:`KERNEL` is None and the enumerator computes each region and explores in Python, its
-LPs one by one with DAQP (:mod:`empc.mpqp.polytope`): the same regions, facets and laws, at 4-10x the time
-on POP mpQP1 problems of 679-21,295 regions.
+``_lp`` is an optional extension module, built by ``pip install`` where a C compiler is available, and
+loaded by :mod:`empc.native` from the declarations below (lp.h and explore.h give the same), its structs'
+layouts checked; without it :data:`KERNEL` is None and the enumerator computes each region and explores
+in Python, its LPs one by one with DAQP (:mod:`empc.mpqp.polytope`): the same regions, facets and laws,
+several times slower.
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
-import importlib.util
 import sys
 
 import numpy as np
 
-from .. import tolerances as tol
-from .partition import Ragged
+from empc import tolerances as tol
+from empc.mpqp.partition import Ragged
+from empc.native import Function, Mirror, load
 
 _INT, _DOUBLE = ctypes.c_int, ctypes.c_double
 _POINTER = ctypes.c_void_p
 
 
+def _params(text):
+    """Named parameters from "name:type, ..." with types i (int), d (double), p (pointer)."""
+    kinds = {"i": _INT, "d": _DOUBLE, "p": _POINTER}
+    return tuple((name, kinds[kind]) for name, kind in (item.strip().split(":") for item in text.split(",")))
+
+
+#: lp.h's functions, as it declares them (tests/test_native.py compares).
+_LP_FUNCTIONS = (
+    Function("minimal_rows", _INT, _params("m:i, n:i, G:p, g:p, center:p, rows:p, implied:p, n_rows:i, start:i, "
+                                           "bound:p, keep:p, in_box:i, redundancy:d, feasibility:d, lps:p")),
+    Function("lp_max", _INT, _params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d")),
+    Function("critical_region", _INT, _params("pb:p, key:p, k:i, out:p")),
+    Function("region_work", _INT, _params("m:i, nv:i, n:i")),
+    Function("facet_ball", _INT, _params("m:i, n:i, G:p, g:p, f:i, m2:i, E:p, e:p, cap:d, zero_row:d, "
+                                         "feasibility:d, min_radius:d, radius:p")),
+    Function("exchange_pieces", _INT, _params("m:i, n:i, G:p, g:p, f:i, center:p, p:i, ratios:p, skip:p, "
+                                              "margin:d, zero_row:d, redundancy:d, feasibility:d, min_radius:d, "
+                                              "keep:p")),
+    Function("balls", _INT, _params("count:i, n:i, span:p, G:p, h:p, mc:i, Gc:p, hc:p, x0:p, doubt:d, thin:d, "
+                                    "centre:p, radius:p, decided:p")),
+)
+
+
 class Kernel:
     """The C functions, with the calls the minimal form needs."""
 
-    def __init__(self, path):
-        lib = ctypes.CDLL(path)
-        self._minimal_rows = lib.minimal_rows
-        self._minimal_rows.restype = _INT
-        self._minimal_rows.argtypes = [_INT, _INT] + [_POINTER] * 5 + [_INT, _INT] + [_POINTER] * 2 + \
-            [_INT, _DOUBLE, _DOUBLE, _POINTER]
-        self._lp_max = lib.lp_max
-        self._lp_max.restype = _INT
-        self._lp_max.argtypes = [_INT, _INT] + [_POINTER] * 5 + [_INT, _DOUBLE]
-        self.critical_region = lib.critical_region
-        self.critical_region.restype = _INT
-        self.critical_region.argtypes = [_POINTER, _POINTER, _INT, _POINTER]
-        self.region_work = lib.region_work
-        self.region_work.restype = _INT
-        self.region_work.argtypes = [_INT, _INT, _INT]
-        self.max_n = ctypes.c_int.in_dll(lib, "max_n").value
-        self._facet_ball = lib.facet_ball
-        self._facet_ball.restype = _INT
-        self._facet_ball.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _INT, _POINTER, _POINTER] + \
-            [_DOUBLE] * 4 + [_POINTER]
-        self._exchange_pieces = lib.exchange_pieces
-        self._exchange_pieces.restype = _INT
-        self._exchange_pieces.argtypes = [_INT, _INT, _POINTER, _POINTER, _INT, _POINTER, _INT, _POINTER,
-                                          _POINTER] + [_DOUBLE] * 5 + [_POINTER]
-        self._balls = lib.balls
-        self._balls.restype = _INT
-        self._balls.argtypes = [_INT, _INT] + [_POINTER] * 3 + [_INT] + [_POINTER] * 3 + [_DOUBLE] * 2 + \
-            [_POINTER] * 3
+    def __init__(self, lib):
         self.lib = lib
-        for name, restype, argtypes in _EXPLORER_FUNCTIONS:
-            getattr(lib, name).restype, getattr(lib, name).argtypes = restype, argtypes
+        self._minimal_rows, self._lp_max, self._facet_ball = lib.minimal_rows, lib.lp_max, lib.facet_ball
+        self._exchange_pieces, self._balls = lib.exchange_pieces, lib.balls
+        self.critical_region, self.region_work = lib.critical_region, lib.region_work
+        self.max_n = ctypes.c_int.in_dll(lib, "max_n").value
 
     def minimal_rows(self, G, g, center, rows, implied, start, bound, keep, in_box):
         """Decide rows[start:] of the minimal form in turn (see ``minimal_rows`` in _lp.c; ``in_box``:
@@ -182,16 +181,20 @@ class RegionKernel:
 _FINISH = ctypes.CFUNCTYPE(_INT, ctypes.POINTER(_INT), _INT, _INT)
 _COVER = ctypes.CFUNCTYPE(None, _INT, _INT)
 _WIDTH = ctypes.CFUNCTYPE(_INT, _INT, _INT, _INT, ctypes.POINTER(_DOUBLE), _INT)
-_EXPLORER_FUNCTIONS = [
-    ("ex_new", _POINTER, [_POINTER, _POINTER, _INT, _DOUBLE, _DOUBLE, _FINISH, _COVER, _WIDTH, _INT]),
-    ("ex_free", None, [_POINTER]),
-    ("ex_facets", None, [_POINTER] * 5),
-    ("ex_lookup", _INT, [_POINTER, _POINTER, _INT]),
-    ("ex_add", _INT, [_POINTER, _INT]),
-    ("ex_push", _INT, [_POINTER, _INT]),
-    ("ex_explore", _INT, [_POINTER, _INT]),
-    ("ex_store", _INT, [_POINTER, _POINTER, _INT, _INT] + [_POINTER] * 9 + [_DOUBLE, _POINTER, _POINTER]),
-]
+#: explore.h's functions, as it declares them.
+_EXPLORER_FUNCTIONS = (
+    Function("ex_new", _POINTER, (("pb", _POINTER), ("out", _POINTER), ("max_regions", _INT), ("margin", _DOUBLE),
+                                  ("close", _DOUBLE), ("finish", _FINISH), ("cover", _COVER), ("width", _WIDTH),
+                                  ("threads", _INT))),
+    Function("ex_free", None, _params("X:p")),
+    Function("ex_facets", None, _params("X:p, G:p, g:p, nb_at:p, nb_n:p")),
+    Function("ex_lookup", _INT, _params("X:p, key:p, k:i")),
+    Function("ex_add", _INT, _params("X:p, id:i")),
+    Function("ex_push", _INT, _params("X:p, r:i")),
+    Function("ex_explore", _INT, _params("X:p, budget:i")),
+    Function("ex_store", _INT, _params("X:p, key:p, k:i, nf:i, G:p, g:p, start:p, kind:p, index:p, outside:p, "
+                                       "alpha:p, lam:p, center:p, radius:d, Kz:p, kz:p")),
+)
 _OVER_BUDGET = -3              # the C's codes: -2 out of memory, -4 a callback raised (failed)
 
 
@@ -382,11 +385,14 @@ class Explorer:
         return np.column_stack([pool("G").reshape(-1, self.n)[rows], pool("g")[rows]])
 
 
-def load_compiled(module, wrapper):
-    """``wrapper(path)`` of the optional compiled extension ``module`` (loaded with ctypes), None where it
-    was not built."""
-    spec = importlib.util.find_spec(module)
-    return None if spec is None or spec.origin is None else wrapper(spec.origin)
+#: The ctypes mirrors of the C's structs, checked against the library's layout tables when it loads.
+MIRRORS = (Mirror("Problem", _Problem), Mirror("Region", _Region), Mirror("Pool", _Pool),
+           Mirror("Explorer", _ExplorerState, complete=False))
 
+#: Every function the Python binds, by header.
+FUNCTIONS = {"lp.h": _LP_FUNCTIONS, "explore.h": _EXPLORER_FUNCTIONS}
 
-KERNEL = load_compiled(f"{__package__}._lp", Kernel)
+_LIB = load(f"{__package__}._lp", _LP_FUNCTIONS + _EXPLORER_FUNCTIONS, MIRRORS, ("lp_layouts", "explore_layouts"))
+
+#: The compiled kernel, None where empc was installed without a C compiler.
+KERNEL = None if _LIB is None else Kernel(_LIB)

@@ -1,4 +1,4 @@
-"""The explicit solution of an mpQP: critical regions with affine laws (DESIGN.md, "The mpQP")."""
+"""The explicit solution of an mpQP: critical regions with affine laws (docs/design.md, "The mpQP")."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import tolerances as tol
+from empc import tolerances as tol
 
 
 @dataclass(frozen=True)
@@ -56,8 +56,8 @@ class Regions(Sequence):
     """A partition's regions stacked: region r is rows ``offsets[r]:offsets[r + 1]`` of (E, e), K[r], k[r],
     centers[r], radii[r], active set ``actives[r]`` and facet f's neighbours ``neighbours[f]`` (f a row).
     Indexing makes the :class:`Region` (views of these arrays), so an enumeration's regions and facets
-    are not a Python object each until asked for (pop_mpqp1_033's 860,674 regions and 16.6 million
-    facets: about 14 of the enumeration's 128 s went to building them all)."""
+    are not a Python object each until asked for (a partition may hold a million regions and tens of
+    millions of facets)."""
 
     def __init__(self, E, e, offsets, K, k, centers, radii, actives: Ragged, neighbours: Ragged):
         self.E, self.e, self.offsets, self.K, self.k = E, e, np.asarray(offsets, dtype=np.intp), K, k

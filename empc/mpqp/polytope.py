@@ -16,8 +16,8 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.spatial import HalfspaceIntersection, QhullError, cKDTree
 
-from .. import tolerances as tol
-from .kernel import KERNEL
+from empc import tolerances as tol
+from empc.mpqp.kernel import KERNEL
 
 _EQUALITY = 5          # DAQP's sense flag of an equality row
 _DAQP_FEASIBILITY = 1e-8   # largest row violation accepted from DAQP
@@ -44,7 +44,7 @@ class LPCounter:
     def _solver(self):
         """The HiGHS instance, made at the first LP it solves (most small mpQPs need none, and making
         one costs about as much as enumerating a few regions). Without presolve, which on these LPs of
-        tens of rows costs more than it saves (pop_mpqp1_097: 0.86 -> 0.55 s in 1,147 runs)."""
+        tens of rows costs more than it saves."""
         solver = _quiet_highs()
         for option, value in (("output_flag", False), ("primal_feasibility_tolerance", tol.LP),
                               ("dual_feasibility_tolerance", tol.LP), ("presolve", "off")):
@@ -341,10 +341,9 @@ def _eye(n):
 
 
 #: Without the compiled kernel, up to this dimension a region's facets come from Qhull, one C call, when
-#: its centre lies at least QHULL_MIN_SLACK inside. On POP mpQP1 regions (~10-20 facets, tens of
-#: vertices) that is 2-6x faster than DAQP's LPs from Python at n <= 5, 1.1-2.5x at n = 6; beyond, the
-#: vertices multiply (hundreds to thousands at n = 7, 8) and Qhull is slower. The kernel's LP loop is
-#: as fast as Qhull at n = 2..5 and 1.3x faster at n = 6 (pop_mpqp1_001/011/012/013/041/043/071/094).
+#: its centre lies at least QHULL_MIN_SLACK inside: on regions of 10-20 facets and tens of vertices that
+#: beats DAQP's LPs called from Python; beyond, the vertices multiply (hundreds to thousands at n = 7, 8)
+#: and Qhull is slower (docs/performance.md).
 QHULL_MAX_DIM = 6
 QHULL_MIN_SLACK = 1e-6
 
@@ -369,8 +368,7 @@ def minimal_form(lp: LPCounter, G, g, center, in_box=False, facets=None):
     unknown = (~facet).nonzero()[0]
     for part in _blocks(len(unknown)):
         # hit[j, i]: where the ray along G_i meets row j; each ray's nearest hit, and the next once it
-        # is taken off (two passes: np.partition took 3.5x as long on Theta_f's 3,359 rows of
-        # pop_mpqp1_088)
+        # is taken off (two passes: cheaper than np.partition on thousands of rows)
         gram = G @ G[unknown[part]].T
         hit = np.divide(slack[:, None], gram, out=np.full_like(gram, np.inf), where=gram > 1e-12)
         first, cols = hit.argmin(axis=0), np.arange(len(part))
@@ -513,9 +511,8 @@ def nonnegative_least_squares(A, b):
 
 
 def unique_rows(V):
-    """np.unique(V, axis=0) (the distinct rows, sorted lexicographically) by one lexsort: 4x faster on a
-    region's tens of vertices, where np.unique's structured view costs most of the time (a third of a
-    large tree's Qhull clipping)."""
+    """np.unique(V, axis=0) (the distinct rows, sorted lexicographically) by one lexsort: on a region's
+    tens of vertices np.unique's structured view costs most of the time."""
     V = V[np.lexsort(V.T[::-1])]
     distinct = np.ones(len(V), dtype=bool)
     distinct[1:] = np.any(V[1:] != V[:-1], axis=1)

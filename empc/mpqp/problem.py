@@ -1,4 +1,4 @@
-"""The multiparametric QP in empc's one standard form (DESIGN.md, the form of ParametricDAQP):
+"""The multiparametric QP in empc's one standard form (docs/design.md, the form of ParametricDAQP):
 
     minimise over z   1/2 z'Hz + (f + F theta)'z
     subject to        A z <= b + B theta,        lb <= theta <= ub.
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MPQPError
+from empc.errors import MPQPError
 
 _FIELDS = ("H", "f", "F", "A", "b", "B", "lb", "ub")
 

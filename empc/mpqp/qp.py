@@ -7,8 +7,8 @@ import daqp
 import numpy as np
 from scipy import sparse
 
-from .. import tolerances as tol
-from .polytope import nonnegative_least_squares
+from empc import tolerances as tol
+from empc.mpqp.polytope import nonnegative_least_squares
 
 _SOLVED = {"Solved"}
 _INFEASIBLE = {"PrimalInfeasible", "AlmostPrimalInfeasible"}

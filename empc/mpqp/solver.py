@@ -36,16 +36,23 @@ from collections import deque
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, lapack, solve_triangular
 
-from .. import tolerances as tol
-from ..blas import one_blas_thread
-from ..errors import BudgetError, InfeasibleError
-from . import polytope
-from .kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, Explorer, RegionKernel, StoredRegion
-from .partition import Partition, Ragged, Regions
-from .polytope import (SAME_CLOSE, LPCounter, chebyshev, group_parallel, minimal_form, normalise,
-                       same_hyperplane)
-from .problem import MPQP
-from .qp import least_distance_active_set
+from empc import tolerances as tol
+from empc.blas import one_blas_thread
+from empc.errors import BudgetError, InfeasibleError
+from empc.mpqp import polytope
+from empc.mpqp.kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, Explorer, RegionKernel, StoredRegion
+from empc.mpqp.partition import Partition, Ragged, Regions
+from empc.mpqp.polytope import (
+    SAME_CLOSE,
+    LPCounter,
+    chebyshev,
+    group_parallel,
+    minimal_form,
+    normalise,
+    same_hyperplane,
+)
+from empc.mpqp.problem import MPQP
+from empc.mpqp.qp import least_distance_active_set
 
 _min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 
@@ -111,7 +118,7 @@ class _Enumerator:
         # rows [G | g] in t of Theta_f's facets: a box facet, or one where a Farkas certificate (_steps)
         # bounds Theta_f (a support hyperplane along a whole facet of a region: a facet of Theta_f);
         # and the facets where a point-wise cover met the boundary at a piece, candidates only (a
-        # piece near a corner of Theta_f: on pop_mpqp1_007 such rows cut off 2,778 regions' centres)
+        # piece near a corner of Theta_f, where such rows could cut off regions' centres)
         self.boundary: list[np.ndarray] = []          # rows, or blocks of rows from the kernel
         self.boundary_at_points: list[np.ndarray] = []
         self.rng = np.random.default_rng(0)
@@ -425,8 +432,8 @@ class _Enumerator:
         over F, so F splits into the pieces where each k wins, and 𝒜 + j - k covers its piece. The k
         that wins clearly at a point well inside F is kept, and so is a k whose region, computed
         already, has F's hyperplane as a facet; any other k only if an LP finds its piece of positive
-        width, before its region is computed (most such exchanges are lower-dimensional: pop_mpqp1_001
-        computed 4057 of their regions beside its 3529). If alpha <= 0 the QP is infeasible beyond F
+        width, before its region is computed (most such exchanges are lower-dimensional, and computing
+        their regions would cost more than the partition's own). If alpha <= 0 the QP is infeasible beyond F
         (Farkas): "boundary".
         """
         steps = self._steps(cand, f)
@@ -493,13 +500,13 @@ class _Enumerator:
     def cover_facet(self, cand: _Candidate, f):
         """Cover facet f piece by piece: for each uncovered piece, the region just beyond its
         Chebyshev centre, then the piece minus that region. Returns the neighbours found. A piece
-        without a ball of radius tol.COVERAGE is left, as the coverage certificate leaves it (on
-        pop_mpqp1_001 and _017 such slivers cost a quarter of the time, and most ended unresolved).
+        without a ball of radius tol.COVERAGE is left, as the coverage certificate leaves it (such
+        slivers are costly and mostly end unresolved).
 
         The pieces live in the facet's hyperplane, on its coordinates w (x = x0 + N w), and a piece
         minus a region is split only along the region's facets within it (:func:`piece_minus`):
         splitting along all its rows made mostly empty parts, each an LP, where a facet has tens of
-        neighbours (most of the time of pop_mpqp1_007 and _061, 10^3-10^4 LPs per facet)."""
+        neighbours."""
         normal, offset = cand.G[f], cand.g[f]
         x0, N = polytope.hyperplane_basis(normal, offset)
         others = np.arange(len(cand.g)) != f
@@ -611,7 +618,7 @@ class _Enumerator:
                                       [np.vstack([at_points, box]), np.ones((len(at_points) + 2 * self.n, 1))]]))
         if len(rows) > 256:
             # Per normal (to SAME_HYPERPLANE) only the tightest row, the representative group_parallel
-            # takes, before it groups what is left: tens of thousands of rows on pop_mpqp1_076.
+            # takes, before it groups what is left (there may be tens of thousands of rows).
             order = np.argsort(rows[:, -2], kind="stable")
             rows = rows[np.sort(order[np.unique(np.round(rows[order, :-2] / tol.SAME_HYPERPLANE), axis=0,
                                                 return_index=True)[1]])]
@@ -645,9 +652,9 @@ class _Enumerator:
 class _CompiledEnumerator(_Enumerator):
     """The enumerator with its exploration in C (_explore.c: run, cross, _entering, _steps, _reverse,
     _known_or_new and add, one for one; the same regions in the same order), where the kernel is built.
-    Per region the Python loop cost 3-4 times the kernel's region itself (pop_mpqp1_076: 13.5 crossings,
-    26 facing tests per region). The C calls back here for a region whose ball or minimal form the
-    kernel leaves, a facet covered point-wise and an exchange's piece it leaves: a few in 10^3."""
+    Per region the Python loop cost several times the kernel's region itself. The C calls back here for
+    a region whose ball or minimal form the kernel leaves, a facet covered point-wise and an exchange's
+    piece it leaves: a few in 10^3."""
 
     def __init__(self, problem: MPQP, max_regions, progress, jobs=1):
         super().__init__(problem, max_regions, progress)
@@ -766,7 +773,7 @@ def _below_diagonal(k):
 def _unique_rows(X):
     """np.unique(X, axis=0) (-0.0 taken as 0.0): the rows sorted, after a first pass that keeps one row of
     each equal hash of its bits, once checked equal to the rest. The rows bounding Theta_f repeat from
-    each region beside them (pop_mpqp1_033: 2.06 million rows, 17,408 distinct; np.unique alone 4.1 s)."""
+    each region beside them (millions of rows, thousands distinct, where np.unique alone is slow)."""
     X = X + 0.0
     h = np.zeros(len(X), dtype=np.uint64)
     for column in X.T:                  # a word at a time: multiply by the golden ratio's bits, fold down
@@ -780,8 +787,8 @@ def _unique_rows(X):
 
 def _to_theta(G, g, c, s, overwrite=False, block=1 << 16):
     """Half-spaces G t <= g with t = (theta - c) / s, as unit-norm rows E theta <= e; with overwrite, in
-    G and g. The norms by blocks of rows and the divisions in place: on pop_mpqp1_033's 16.6 million rows
-    4.0 -> 0.8 s, the same values."""
+    G and g. The norms by blocks of rows and the divisions in place (tens of millions of rows fit in
+    memory), the same values."""
     E = np.divide(G, s, out=G if overwrite else None)
     e = np.add(g, E @ c, out=g if overwrite else None)
     norms = np.empty(len(E))
@@ -831,8 +838,8 @@ def solve_mpqp(problem: MPQP, *, max_regions: int = 100_000, progress=None, jobs
 def _without_cyclic_gc():
     """Python's cyclic garbage collector paused: the enumeration's few reference cycles (the enumerator
     and its explorer's callbacks) wait until after, and its millions of tuples and arrays (the regions'
-    neighbours, the callbacks' candidates) no longer make each full collection walk them all
-    (pop_mpqp1_088's partition: 0.80 -> 0.54 s, the same peak memory). Process-wide, as the collector
+    neighbours, the callbacks' candidates) no longer make each full collection walk them all.
+    Process-wide, as the collector
     is: other threads' cycles wait too, until the enumeration returns."""
     enabled = gc.isenabled()
     gc.disable()

@@ -1,0 +1,97 @@
+"""The manifest of a generated controller and the spec's canonical JSON (docs/design.md, "Generated
+controller"): what was compiled, from which spec, with which hashes, sizes and certificates."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+
+from empc.codegen.output import OutputError
+
+
+def coverage_entry(report) -> str | dict:
+    """The manifest's record of :func:`empc.mpqp.coverage.certify_coverage`: ``"certified"``, or the
+    first failure with its point (``{"status": "hole" | "undecided", "point": theta, ...}``)."""
+    if report["coverage"] == "certified":
+        return "certified"
+    return {"status": report["coverage"], "point": [float(x) for x in report["point"]],
+            "region": int(report["region"]), "facet": int(report["facet"])}
+
+
+def spec_sha256(spec) -> str:
+    """sha256 of the spec as given (its canonical JSON)."""
+    return hashlib.sha256(_canonical_json(spec_to_json(spec.raw)).encode("utf-8")).hexdigest()
+
+
+def spec_to_json(raw):
+    """The spec's parsed TOML as JSON data: non-finite floats become ``{"$float": "inf"}`` etc."""
+    if isinstance(raw, dict):
+        return {str(k): spec_to_json(v) for k, v in raw.items()}
+    if isinstance(raw, (list, tuple)):
+        return [spec_to_json(v) for v in raw]
+    if isinstance(raw, float) and not math.isfinite(raw):
+        return {"$float": repr(raw)}
+    if isinstance(raw, (bool, int, float, str)):
+        return raw
+    raise OutputError(f"the spec holds a value JSON cannot store: {raw!r}")
+
+
+def spec_from_json(data):
+    """Inverse of :func:`spec_to_json`."""
+    if isinstance(data, dict):
+        if set(data) == {"$float"}:
+            return float(data["$float"])
+        return {k: spec_from_json(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [spec_from_json(v) for v in data]
+    return data
+
+
+def _canonical_json(data) -> str:
+    return json.dumps(data, sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def manifest(spec, tree, real, spec_hash, files, targets, n_regions, coverage) -> bytes:
+    from empc.version import __version__
+
+    file_hashes = {name: hashlib.sha256(content).hexdigest() for name, content in sorted(files.items())}
+    content = hashlib.sha256("".join(f"{h}  {n}\n" for n, h in file_hashes.items()).encode()).hexdigest()
+    real_size = 8 if real == "double" else 4
+    theta = [{"name": n, "min": float(lo), "max": float(hi)}
+             for n, lo, hi in zip(spec.theta_names, spec.explicit.theta_min, spec.explicit.theta_max)]
+    plant = spec.plant
+    manifest = {
+        "name": spec.name,
+        "empc_version": __version__,
+        "generator": "empc",
+        "targets": list(targets),
+        "real": real,
+        "spec": spec_to_json(spec.raw),
+        "spec_sha256": spec_hash,
+        "content_sha256": content,
+        "files": file_hashes,
+        "sample_time": float(spec.sample_time),
+        "theta": theta,
+        "inputs": [{"name": n, "min": _json_bound(lo), "max": _json_bound(hi)}
+                   for n, lo, hi in zip(plant.inputs, tree.u_min, tree.u_max)],
+        "measured": [plant.outputs[i] for i in plant.measured],
+        "references": [plant.outputs[i] for i in spec.mpc.tracked],
+        "estimator_states": [f"x.{s}" for s in plant.states] + list(spec.theta_names[spec.nx:spec.nx + spec.nd]),
+        "regions": int(n_regions),
+        "coverage": coverage,
+        "laws": int(tree.n_laws),
+        "depth": int(tree.depth),
+        "nodes": int(tree.n_nodes),
+        "lattice_leaves": int(tree.n_lattices),
+        "table_bytes": int(tree.table_bytes(real_size=real_size)),
+        "worst_case_multiply_adds": int(tree.worst_case_multiply_adds()),
+        "status": {"0": "inside Theta_f", "1": "outside Theta_f (fallback law, clipped)",
+                   "2": "non-finite input (u = 0 clipped to the bounds)"},
+    }
+    return _canonical_json(manifest).encode("utf-8")
+
+
+def _json_bound(x):
+    x = float(x)
+    return x if math.isfinite(x) else None

@@ -1,0 +1,321 @@
+"""Rendering: a tree and a Kalman filter to the generated files' contents (docs/design.md, "Generated
+controller").
+
+Templates (``codegen_templates/<target>/*.j2``) hold layout only: every number is computed here and
+passed in as text, doubles as ``repr(float(x))`` (shortest round trip, valid in C as well), floats as
+``%.9g`` of the value rounded to float, with an ``f`` suffix; NaN and infinities are refused (input
+bounds excepted: ``math.inf`` / ``INFINITY``). Output file names come from the template names,
+``controller`` replaced by the controller's name.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jinja2
+import numpy as np
+
+from empc import tolerances as tol
+from empc.codegen.manifest import manifest, spec_sha256
+from empc.codegen.output import MANIFEST, OutputError
+from empc.resources import templates_dir
+
+TEMPLATES = templates_dir()
+TARGETS = ("python", "c")
+REALS = ("double", "float")
+
+#: The C99 type of a lattice table entry of each byte size (``tree.lattice_bytes``).
+_UINT_LEAST = {1: "uint_least8_t", 2: "uint_least16_t", 4: "uint_least32_t"}
+
+#: Status codes of ``evaluate`` / ``<name>_evaluate`` (docs/design.md).
+STATUS_OK, STATUS_OUTSIDE, STATUS_INVALID = 0, 1, 2
+
+#: theta is inside Theta_f when no facet of it is violated by more than this (as in the tree).
+FEASIBLE_MARGIN = tol.LOCATE
+
+_FLOAT_MAX = float(np.finfo(np.float32).max)
+
+#: The largest int C99 guarantees (INT_MAX >= 32767).
+_INT_GUARANTEED = 32767
+
+
+# --------------------------------------------------------------------------------------------------
+# Rendering: tree + filter -> {file name: bytes}
+
+
+def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None, coverage=None) -> dict[str, bytes]:
+    """The generated files (name -> content), ``manifest.json`` included.
+
+    Parameters
+    ----------
+    spec : Spec
+    tree : empc.tree.Tree
+        The point-location tree of the spec's explicit law.
+    kf : KalmanFilter
+        The spec's estimator.
+    targets, real
+        As in :func:`compile`.
+    n_regions : int, optional
+        Critical regions of the partition; default ``len(tree.region_law)``.
+    coverage : str or dict, optional
+        The manifest's ``coverage`` entry (:func:`coverage_entry`); default ``"unchecked"``.
+    """
+    targets, real = check_targets(targets), check_real(real)
+    _check_shapes(spec, tree, kf)
+    spec_hash = spec_sha256(spec)
+    context = _common_context(spec, tree, kf, spec_hash)
+    env = _environment()
+    files = {}
+    if "python" in targets:
+        files.update(_render_target(env, "python", spec.name, {**context, **_python_tables(tree, kf)}))
+    if "c" in targets:
+        files.update(_render_target(env, "c", spec.name, {**context, **_c_tables(tree, kf, real)}))
+    for name, content in files.items():
+        text = content.decode("utf-8")
+        if "{{" in text or "{%" in text:
+            raise RuntimeError(f"template markup left in the rendered {name}")
+    files[MANIFEST] = manifest(spec, tree, real, spec_hash, files, targets,
+                                len(tree.region_law) if n_regions is None else n_regions,
+                                "unchecked" if coverage is None else coverage)
+    return files
+
+
+@functools.lru_cache(maxsize=1)
+def _environment() -> jinja2.Environment:
+    """The one jinja Environment of the code generator (STYLE.md)."""
+    if not TEMPLATES.is_dir():
+        raise OutputError(f"the code templates are missing: {TEMPLATES}")
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+                              keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
+                              autoescape=False)
+
+
+def _render_target(env, target, name, context) -> dict[str, bytes]:
+    files = {}
+    for template in sorted(p.name for p in (TEMPLATES / target).glob("*.j2")):
+        out = template[:-len(".j2")].replace("controller", name, 1)
+        files[out] = env.get_template(f"{target}/{template}").render(context).encode("utf-8")
+    return files
+
+
+def check_targets(targets) -> tuple[str, ...]:
+    if isinstance(targets, str):
+        targets = (targets,)
+    targets = tuple(dict.fromkeys(targets))
+    bad = [t for t in targets if t not in TARGETS]
+    if bad or not targets:
+        raise ValueError(f"targets must be a non-empty selection of {TARGETS}, got {targets!r}")
+    return tuple(t for t in TARGETS if t in targets)
+
+
+def check_real(real) -> str:
+    if real not in REALS:
+        raise ValueError(f"real must be one of {REALS}, got {real!r}")
+    return real
+
+
+def _check_shapes(spec, tree, kf):
+    nt, nu = spec.n_theta, spec.nu
+    if tree.n_theta != nt or tree.nu != nu or kf.nu != nu:
+        raise ValueError(f"tree ({tree.n_theta} parameters, {tree.nu} inputs) and filter ({kf.nu} inputs) "
+                         f"do not match the spec ({nt} parameters, {nu} inputs)")
+    n_up = nu if spec.mpc.uses_input_rate else 0
+    if kf.n_state + n_up + len(spec.mpc.tracked) != nt:
+        raise ValueError("the filter's state, u_prev and references do not make up theta")
+
+
+# --------------------------------------------------------------------------------------------------
+# Numbers as text
+
+
+def _double(x) -> str:
+    """A finite double as the shortest text that reads back the same, in Python and C."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"cannot write the non-finite number {x!r} into a table")
+    return repr(x)
+
+
+def _single(x) -> str:
+    """A finite double rounded to float, as %.9g (a float round trip) with '.' or 'e' and 'f'."""
+    x = float(x)
+    if not math.isfinite(x) or abs(x) > _FLOAT_MAX:
+        raise ValueError(f"cannot write {x!r} into a float table")
+    text = "%.9g" % float(np.float32(x))        # the float's own shortest-safe text: C reads it back exactly
+    if "." not in text and "e" not in text:
+        text += ".0"
+    return text + "f"
+
+
+def _python_bound(x) -> str:
+    x = float(x)
+    if math.isnan(x):
+        raise ValueError("an input bound is nan")
+    return ("-math.inf" if x < 0 else "math.inf") if math.isinf(x) else _double(x)
+
+
+def _c_bound(x, number) -> str:
+    x = float(x)
+    if math.isnan(x):
+        raise ValueError("an input bound is nan")
+    return ("-INFINITY" if x < 0 else "INFINITY") if math.isinf(x) else number(x)
+
+
+def _tuple(items) -> str:
+    """A Python tuple display of already formatted items."""
+    items = list(items)
+    return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
+
+
+# --------------------------------------------------------------------------------------------------
+# Template contexts
+
+
+def _u_rest(tree) -> np.ndarray:
+    """The fallback and initial input: 0 clipped to the input bounds."""
+    return np.clip(np.zeros(tree.nu), tree.u_min, tree.u_max)
+
+
+def _common_context(spec, tree, kf, spec_hash) -> dict:
+    from empc.version import __version__
+
+    plant = spec.plant
+    n_up = spec.nu if spec.mpc.uses_input_rate else 0
+    theta_names = list(spec.theta_names)
+    return {
+        "name": spec.name,
+        "NAME": spec.name.upper(),
+        "version": __version__,
+        "spec_sha256": spec_hash,
+        "sample_time": _double(spec.sample_time),
+        "theta_names": theta_names,
+        "theta_rows": [f"{i:3d}  {n}" for i, n in enumerate(theta_names)],
+        "theta_names_py": _tuple(repr(n) for n in theta_names),
+        "input_names_py": _tuple(repr(n) for n in plant.inputs),
+        "measured_names_py": _tuple(repr(plant.outputs[i]) for i in plant.measured),
+        "reference_names_py": _tuple(repr(plant.outputs[i]) for i in spec.mpc.tracked),
+        "input_names": ", ".join(plant.inputs),
+        "measured_names": ", ".join(plant.outputs[i] for i in plant.measured),
+        "reference_names": ", ".join(plant.outputs[i] for i in spec.mpc.tracked) or "(none)",
+        "n_theta": str(spec.n_theta),
+        "nu": str(spec.nu),
+        "n_measured": str(kf.n_measured),
+        "n_reference": str(len(spec.mpc.tracked)),
+        "n_state": str(kf.n_state),
+        "n_u_prev": str(n_up),
+        "n_nodes": str(tree.n_nodes),
+        "n_laws": str(tree.n_laws),
+        "n_feasible": str(len(tree.feasible_e)),
+        "n_bounds": str(int(tree.feasible_bounds.sum())),
+        "n_facets": str(int((~tree.feasible_bounds).sum())),
+        "depth": str(tree.depth),
+        "n_lattices": tree.n_lattices,
+        "max_pieces": str(tree.most_pieces),
+        "root": str(int(tree.root)),
+        "status_ok": str(STATUS_OK),
+        "status_outside": str(STATUS_OUTSIDE),
+        "status_invalid": str(STATUS_INVALID),
+    }
+
+
+def _bounds(tree):
+    """Theta_f's rows with one coefficient: (index j, coefficient c, offset e) of c theta_j <= e."""
+    E = np.asarray(tree.feasible_E, float)[tree.feasible_bounds]
+    j = np.argmax(E != 0, axis=1)
+    return j, E[np.arange(len(E)), j], np.asarray(tree.feasible_e, float)[tree.feasible_bounds]
+
+
+def _python_tables(tree, kf) -> dict:
+    def rows(M):
+        return [_tuple(_double(v) for v in row) for row in np.asarray(M, float)]
+
+    laws = [_tuple(_tuple(_double(v) for v in row) for row in F) for F in np.asarray(tree.law_F, float)]
+    return {
+        "margin": _double(FEASIBLE_MARGIN),
+        "node_a": rows(np.asarray(tree.node_a, float).reshape(tree.n_nodes, tree.n_theta)),
+        "node_b": [_double(v) for v in tree.node_b],
+        "node_left": [str(int(v)) for v in tree.node_left],
+        "node_right": [str(int(v)) for v in tree.node_right],
+        "lattice_law": [_tuple(str(int(v)) for v in tree.lattice_law[i:j])
+                        for i, j in zip(tree.lattice_first[:-1], tree.lattice_first[1:])],
+        "term_mask": [_tuple(_tuple(str(int(v)) for v in tree.term_mask[i:j])
+                             for i, j in zip(first[:-1], first[1:]))
+                      for first in _lattice_term_first(tree)],
+        "law_F": laws,
+        "law_g": rows(tree.law_g),
+        "bounds": [_tuple([str(j), _double(c), _double(e)]) for j, c, e in zip(*_bounds(tree))],
+        "facet_E": rows(np.asarray(tree.feasible_E[~tree.feasible_bounds], float).reshape(-1, tree.n_theta)),
+        "facet_e": [_double(v) for v in tree.feasible_e[~tree.feasible_bounds]],
+        "u_min": _tuple(_python_bound(v) for v in tree.u_min),
+        "u_max": _tuple(_python_bound(v) for v in tree.u_max),
+        "u_rest": _tuple(_double(v) for v in _u_rest(tree)),
+        "kf_A": rows(kf.A),
+        "kf_B": rows(kf.B),
+        "kf_C": rows(kf.C),
+        "kf_D": rows(kf.D),
+        "kf_L": rows(kf.L),
+    }
+
+
+def _lattice_term_first(tree):
+    """Per lattice leaf, the offsets of its inputs' term lists in ``term_mask`` (nu + 1 each)."""
+    return [tree.term_first[b * tree.nu:(b + 1) * tree.nu + 1] for b in range(tree.n_lattices)]
+
+
+def _c_tables(tree, kf, real) -> dict:
+    from empc.tree import lattice_bytes
+
+    number = _double if real == "double" else _single
+
+    def rows(M, pad_width=1):
+        """Lines of a flat C initializer, one per row; one zero when empty (C has no empty arrays)."""
+        M = np.asarray(M, float)
+        lines = [", ".join(number(v) for v in row) for row in M.reshape(M.shape[0], -1)] if M.size else []
+        return lines or [", ".join([number(0.0)] * pad_width)]
+
+    def ints(values):
+        return [", ".join(str(int(v)) for v in values)] if len(values) else ["0"]
+
+    law_bytes, mask_bytes = lattice_bytes(tree.n_laws, tree.most_pieces)
+    # The largest offset the evaluator forms in int (node * N_THETA, row * N_THETA, ...): C guarantees
+    # int only to 32767, so beyond that the C states its need and refuses a narrower int.
+    offsets = max(tree.n_nodes * tree.n_theta, tree.n_laws * tree.nu * tree.n_theta + tree.n_theta,
+                  len(tree.feasible_e) * tree.n_theta, len(tree.term_mask), len(tree.lattice_law))
+    node_a = np.asarray(tree.node_a, float).reshape(tree.n_nodes, tree.n_theta)
+    law_F = np.asarray(tree.law_F, float).reshape(tree.n_laws * tree.nu, tree.n_theta)
+    return {
+        "real": real,
+        "margin": number(FEASIBLE_MARGIN),
+        "node_a": rows(node_a),
+        "node_b": rows(np.asarray(tree.node_b, float).reshape(-1, 1)),
+        "node_left": ints(tree.node_left),
+        "node_right": ints(tree.node_right),
+        "lattice_first": ints(tree.lattice_first),
+        "lattice_law": ints(tree.lattice_law),
+        "term_first": ints(tree.term_first),
+        "term_mask": [", ".join(f"{int(v)}U" for v in tree.term_mask)],
+        "index_limit": offsets if offsets > _INT_GUARANTEED else 0,
+        "law_index_type": _UINT_LEAST[law_bytes],
+        "mask_type": _UINT_LEAST[mask_bytes],
+        "law_F": rows(law_F),
+        "law_g": rows(tree.law_g),
+        "bound_index": ints(_bounds(tree)[0]),
+        "bound_coef": rows(_bounds(tree)[1].reshape(-1, 1)),
+        "bound_e": rows(_bounds(tree)[2].reshape(-1, 1)),
+        "facet_E": rows(np.asarray(tree.feasible_E[~tree.feasible_bounds], float).reshape(-1, tree.n_theta)),
+        "facet_e": rows(np.asarray(tree.feasible_e[~tree.feasible_bounds], float).reshape(-1, 1)),
+        "u_min": ", ".join(_c_bound(v, number) for v in tree.u_min),
+        "u_max": ", ".join(_c_bound(v, number) for v in tree.u_max),
+        "u_rest": ", ".join(number(v) for v in _u_rest(tree)),
+        "kf_A": rows(kf.A),
+        "kf_B": rows(kf.B),
+        "kf_C": rows(kf.C),
+        "kf_D": rows(kf.D),
+        "kf_L": rows(kf.L),
+        "table_bytes": str(tree.table_bytes(real_size=8 if real == "double" else 4)),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing: a temporary folder next to the target, moved into place when complete

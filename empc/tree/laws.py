@@ -1,0 +1,55 @@
+"""Equal laws and equal hyperplanes, merged.
+
+The regions that share a first-input law share a leaf, so the tree's leaves are the distinct laws; the
+regions' facets, merged into distinct hyperplanes, are the normals the split search sweeps. Both compare
+coefficients in the scaled parameter space t = (theta - c) / s in [-1, 1]^n, where the absolute
+tolerances of :mod:`empc.tolerances` apply, and pair the close ones with a k-d tree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from empc import tolerances as tol
+
+
+def merge_laws(F, g, c, s):
+    """Law labels of the regions (numbered by first occurrence) and each label's first region.
+
+    Laws i, j are the same when their coefficients on t, [F s, F c + g], agree to tol.SAME_LAW times
+    the larger max-abs coefficient of the two."""
+    coeffs = np.concatenate([(F * s).reshape(len(F), -1), F @ c + g], axis=1)
+    size = np.max(np.abs(coeffs), axis=1)
+    pairs = cKDTree(coeffs).query_pairs(tol.SAME_LAW * float(size.max()), p=np.inf, output_type="ndarray")
+    if len(pairs):
+        gap = np.max(np.abs(coeffs[pairs[:, 0]] - coeffs[pairs[:, 1]]), axis=1)
+        pairs = pairs[gap <= tol.SAME_LAW * np.maximum(size[pairs[:, 0]], size[pairs[:, 1]])]
+    return _components(len(F), pairs)
+
+
+def _components(m, pairs):
+    """(label of each item, first item of each label) of the graph with edges ``pairs``, labels in
+    order of first occurrence."""
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m)) if len(pairs) \
+        else coo_matrix((m, m))
+    _, comp = connected_components(graph, directed=False)
+    _, first, inverse = np.unique(comp, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[inverse], first[order]
+
+
+def merge_hyperplanes(G, h):
+    """Distinct hyperplanes among the rows G t = h (unit normals), either orientation: (A, b, the
+    hyperplane of each row)."""
+    points = np.hstack([G, h[:, None]])
+    m = len(points)
+    pairs = cKDTree(np.vstack([points, -points])).query_pairs(tol.SAME_HYPERPLANE, p=np.inf,
+                                                              output_type="ndarray") % m
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    label, first = _components(m, pairs)
+    return G[first], h[first], label

@@ -1,0 +1,1 @@
+"""Verification: the generated controller against the same MPC solved online as a QP."""

@@ -1,0 +1,1 @@
+"""Example controller specs (package data: the paper reproductions read them)."""

@@ -1,0 +1,120 @@
+"""Shared fixtures and helpers of the test suite: example specs with keys replaced, random and
+degenerate mpQPs, and the check of a partition against the online QP. Test modules import the helpers
+(``from conftest import example``); pytest puts tests/ on the path."""
+
+import copy
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from empc import MPQP, build_mpqp
+from empc.spec import spec_from_dict
+from empc.verify.check import sample_partition
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def example(name, **changes):
+    """An example spec with some keys replaced (dotted paths)."""
+    data = tomllib.loads((EXAMPLES / f"{name}.toml").read_text(encoding="utf-8"))
+    for path, value in changes.items():
+        *parents, last = path.split(".")
+        table = data
+        for key in parents:
+            table = table.setdefault(key, {})
+        table[last] = value
+    return spec_from_dict(copy.deepcopy(data))
+
+
+def random_mpqp(n_z, m, n_theta, seed, partly_feasible=False):
+    """A random strictly convex mpQP in [-1, 1]^n_theta; theta = 0 is feasible (b > 0). With
+    ``partly_feasible`` the offsets are small and the parameter dependence large, so that the
+    constraint polytope in z empties out over part of the box."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n_z, n_z))
+    b = rng.uniform(0.05, 0.5, m) if partly_feasible else rng.uniform(0.5, 1.5, m)
+    B = (2.0 if partly_feasible else 1.0) * rng.standard_normal((m, n_theta))
+    return MPQP(M @ M.T + 0.1 * np.eye(n_z), np.zeros(n_z), rng.standard_normal((n_z, n_theta)),
+                rng.standard_normal((m, n_z)), b, B, -np.ones(n_theta), np.ones(n_theta))
+
+
+def assert_matches_online(partition, samples=2000, seed=1):
+    """The QP is feasible exactly where locate finds a region, and z agrees with the online QP there."""
+    report = sample_partition(partition, samples, seed=seed)
+    assert report["mismatches"] == 0, report
+    assert report["max_error"] <= 1e-6, report
+    return report
+
+
+def box_qp_in_2d(extra_A=(), extra_b=(), extra_B=(), duplicate=False):
+    """min 1/2 |z|^2 - theta'z over |z_i| <= 1 (plus extra rows), theta in [-2, 2]^2: z* = clip(theta)."""
+    A = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], *extra_A]
+    b = [1.0] * 4 + list(extra_b)
+    B = [[0.0, 0.0]] * 4 + list(extra_B)
+    if duplicate:
+        A, b, B = A + A[:2], b + b[:2], B + B[:2]
+    return MPQP(np.eye(2), np.zeros(2), -np.eye(2), A, b, B, -2 * np.ones(2), 2 * np.ones(2))
+
+
+LINEAR = {
+    "name": "lin",
+    "sample_time": 0.1,
+    "plant": {"model": "linear", "time": "discrete",
+              "A": [[0.9, 0.2, 0.0], [0.0, 0.7, 0.1], [0.0, 0.0, 0.5]],
+              "B": [[0.0], [0.3], [1.0]], "C": [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]},
+    "mpc": {"prediction_horizon": 5, "control_horizon": 2,
+            "weights": {"outputs": {"y1": 1.0}, "input_rate": 0.1},
+            "references": {"tracked": ["y1"]}, "limits": {"input": [-1.0, 1.0]}},
+    "disturbance": {"model": "input"},
+    "estimator": {"process_noise": 1e-3, "disturbance_noise": 1e-1, "measurement_noise": [1e-3, 2e-3]},
+    "explicit": {"box": {"state": {"x1": 2.0, "x2": 2.0, "x3": 2.0}, "disturbance": 0.5,
+                         "reference": {"y1": 1.0}}},
+}
+
+
+def linear(**changes):
+    """The LINEAR spec with keys replaced (``a__b=value``; None removes the key)."""
+    data = copy.deepcopy(LINEAR)
+    for path, value in changes.items():
+        *parents, last = path.split("__")
+        table = data
+        for key in parents:
+            table = table.setdefault(key, {})
+        if value is None:
+            table.pop(last, None)
+        else:
+            table[last] = value
+    return spec_from_dict(data)
+
+
+def ill_conditioned(condition):
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    H = Q @ np.diag(np.logspace(0, -np.log10(condition), 4)) @ Q.T
+    return MPQP(H, np.zeros(4), rng.standard_normal((4, 2)), np.vstack([np.eye(4), -np.eye(4)]), np.ones(8),
+                np.zeros((8, 2)), -np.ones(2), np.ones(2))
+
+
+def projection(A, b, box=2.0, scale=(1.0, 1.0)):
+    """min 1/2 |z - S theta|^2 over A z <= b: the projection of S theta onto a polygon."""
+    S = np.diag(scale)
+    return MPQP(np.eye(2), np.zeros(2), -S, A, b, np.zeros((len(b), 2)), -box / np.diag(S), box / np.diag(S))
+
+
+BOX = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+
+
+PROBLEMS = {
+    "cond(H) = 1e8": lambda: ill_conditioned(1e8),
+    "near-parallel rows (1e-7)": lambda: projection(np.vstack([BOX, [[1.0, 1e-7], [1.0, 1.0]]]),
+                                                    np.array([1, 1, 1, 1, 1, 1.5])),
+    "parameters scaled 1e-3 and 1e3": lambda: projection(BOX, np.ones(4), scale=(1e-3, 1e3)),
+    "nearly empty region (1e-6)": lambda: projection(np.vstack([BOX, [[1.0, 1.0]]]),
+                                                     np.array([1, 1, 1, 1, 2 - 1e-6])),
+    "weakly active everywhere": lambda: MPQP(np.eye(2), np.zeros(2), -np.eye(2), BOX, np.array([0, 1, 1, 1.0]),
+                                             np.array([[1.0, 0], [0, 0], [0, 0], [0, 0]]), -np.ones(2),
+                                             np.ones(2)),
+    "cart-pole, N = 40, cond(H) ~ 8e7": lambda: build_mpqp(example("cartpole_2n",
+                                                                   **{"mpc.prediction_horizon": 40})),
+}
