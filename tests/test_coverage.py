@@ -94,3 +94,108 @@ def test_progress_is_reported(partitions):
     calls = []
     certify_coverage(solved(partitions, "random 3/12/2"), progress=lambda done, total: calls.append((done, total)))
     assert calls[-1][0] == calls[-1][1] == len(solved(partitions, "random 3/12/2").regions)
+
+
+# --------------------------------------------------------------------------------------------------
+# The fast path (C, in batch) against the thorough one (Python, every facet), on large partitions
+
+def same_report(a, b):
+    """Two certificates' reports agree: the verdict, and for a failure where and at which point."""
+    assert a["coverage"] == b["coverage"], (a, b)
+    if a["coverage"] != "certified":
+        assert (a["region"], a["facet"], a["facets"]) == (b["region"], b["facet"], b["facets"]), (a, b)
+        np.testing.assert_array_equal(a["point"], b["point"])
+
+
+@pytest.fixture(scope="module")
+def cartpole_nu(partitions):
+    """examples/cartpole_2n.toml with control horizon Nu, solved (Nu = 6: 370 regions, Nu = 10: 1,615)."""
+    def solve(Nu):
+        key = f"cartpole_2n Nu={Nu}"
+        if key not in partitions:
+            partitions[key] = solve_mpqp(build_mpqp(example("cartpole_2n", **{"mpc.control_horizon": Nu})))
+        return partitions[key]
+    return solve
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_the_fast_and_thorough_paths_agree(partitions, name):
+    partition = solved(partitions, name)
+    same_report(certify_coverage(partition), certify_coverage(partition, thorough=True))
+    holed = without(partition, len(partition.regions) // 3)
+    same_report(certify_coverage(holed), certify_coverage(holed, thorough=True))
+
+
+def test_the_fast_path_settles_the_facets_between_neighbours(cartpole_nu):
+    """On cart-pole Nu = 10 every facet with a neighbour listed is covered by the C, no facet left to the
+    Python, and with far fewer LPs than the thorough path solves."""
+    from empc.mpqp import coverage
+    from empc.mpqp.kernel import KERNEL
+    from empc.mpqp.polytope import LPCounter
+    if KERNEL is None:
+        pytest.skip("no compiled kernel")
+    partition = cartpole_nu(10)
+    scaled = coverage._Scaled(partition, LPCounter())
+    nb = partition.regions.neighbours
+    owner = np.repeat(np.arange(len(partition.regions)), np.diff(partition.regions.offsets))
+    rows = np.flatnonzero(~coverage._on_boundary(scaled) & (nb.count > 0))
+    verdict, lps = coverage._fast(scaled, rows, owner, nb, None, 1)
+    assert len(rows) > 10_000 and not verdict.any()
+    assert lps.sum() < 3 * len(rows)
+
+
+def test_a_removed_region_is_a_hole_in_a_large_partition(cartpole_nu):
+    """Regions of Chebyshev radius 1e-3 or more (scaled) taken out one at a time (a sliver's hole, as the
+    last region's of radius 4e-7 on Theta_f's boundary, may be only 'undecided', as before)."""
+    partition = cartpole_nu(10)
+    wide = np.flatnonzero(partition.regions.radii >= 1e-3)
+    for k in (wide[0], wide[len(wide) // 2], wide[-1], int(np.argmax(partition.regions.radii))):
+        holed = without(partition, k)
+        report = certify_coverage(holed)
+        assert_is_hole(holed, report)
+        # the hole lies across a facet of a neighbour of the removed region
+        assert report["region"] in {j - (j > k) for nbs in partition.regions[k].neighbours for j in nbs}
+
+
+def test_a_thin_gap_is_a_hole_in_a_large_partition(cartpole_nu):
+    """A facet between two regions pulled in by 1e-6 (scaled): the C leaves it, the Python finds the sliver."""
+    partition = cartpole_nu(10)
+    k = len(partition.regions) // 2
+    r = partition.regions[k]
+    f = next(f for f, nb in enumerate(r.neighbours) if nb)
+    scale = np.linalg.norm(r.E[f] * 0.5 * (partition.problem.ub - partition.problem.lb))
+    e = r.e.copy()
+    e[f] -= 1e-6 * scale
+    regions = list(partition.regions)
+    regions[k] = dataclasses.replace(r, e=e)
+    shrunk = Partition(partition.problem, regions, partition.feasible_set, partition.stats)
+    report = certify_coverage(shrunk)
+    assert_is_hole(shrunk, report)
+    same_report(report, certify_coverage(shrunk, jobs=2))
+
+
+def test_any_number_of_jobs_gives_the_same_report(cartpole_nu):
+    partition = cartpole_nu(10)
+    one = certify_coverage(partition)
+    assert one["coverage"] == "certified"
+    assert certify_coverage(partition, jobs=2) == one
+    holed = without(partition, 100)
+    assert certify_coverage(holed, jobs=2) == certify_coverage(holed)
+
+
+def test_cartpole_fast_and_thorough_agree(cartpole_nu):
+    partition = cartpole_nu(6)
+    fast, thorough = certify_coverage(partition), certify_coverage(partition, thorough=True)
+    assert fast["coverage"] == thorough["coverage"] == "certified"
+    assert fast["facets"] == thorough["facets"]
+    holed = without(partition, 50)
+    same_report(certify_coverage(holed), certify_coverage(holed, thorough=True))
+
+
+@pytest.mark.slow
+def test_cartpole_nu_10_fast_and_thorough_agree(cartpole_nu):
+    partition = cartpole_nu(10)
+    assert certify_coverage(partition)["coverage"] == certify_coverage(partition, thorough=True)["coverage"] \
+        == "certified"
+    holed = without(partition, 800)
+    same_report(certify_coverage(holed), certify_coverage(holed, thorough=True))

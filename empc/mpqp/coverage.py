@@ -15,88 +15,209 @@ centre (point location, independent of the enumerator). A piece that none covers
 how far beyond the piece the QP stays feasible. Not at all: the piece bounds Theta_f. Otherwise the
 point found there is located: a new region covers it, or it is a hole (confirmed by the online QP).
 
+Two paths decide a facet, the same rule in both:
+
+- the fast one, in C and in batch (``cover_facets`` in _cover.c), removes only the enumerator's
+  neighbours across F, in their order, from F intersected with the box. Every step it takes is proved
+  rather than taken from an LP's answer: a row of R' that does not cut a piece, and a part whose
+  inscribed ball is at most ``tol.COVERAGE``, are dropped only on a Farkas bound from LP multipliers
+  (or from a single row of the piece: the common facet whose one neighbour continues R's rows across
+  it needs no LP), computed in the hyperplane's coordinates (rounding ~1e-15). A facet it covers this
+  way is covered in the sense above; one it does not settle (a piece left beyond every listed
+  neighbour, an LP stopped or its multipliers proving nothing, no neighbour listed) goes to
+- the thorough one, in Python (the loop above, from the start, with Qhull vertices of R to drop the
+  rows of R' that all of F's vertices satisfy), which alone decides holes and boundary pieces.
+
+Facets on a hyperplane of Theta_f's H-representation (to ``SAME_CLOSE``) bound Theta_f and are not
+examined. ``thorough=True`` sends every other facet to the thorough path (the certificate of before,
+for comparison). Both paths cover the same facets with the same tolerances, so they certify the same
+partitions; a failure is always the thorough path's, at the first failing facet in (region, row) order,
+so its report does not depend on the path or on ``jobs``.
+
 What is certified: every facet piece with an inscribed ball of radius > ``tol.COVERAGE`` is covered.
 So no hole of Theta_f is wider than about ``tol.COVER_OFFSET`` (scaled units).
 """
 
 from __future__ import annotations
 
+import ctypes
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial import QhullError
 
 from .. import tolerances as tol
 from ..blas import one_blas_thread
-from .polytope import LPCounter, chebyshev, same_hyperplane, to_scaled, vertices
+from .kernel import KERNEL
+from .polytope import SAME_CLOSE, LPCounter, chebyshev, same_hyperplane, vertices
 from .qp import solve_qp
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
+_CHUNK = 16384         # facets per batch of the fast path (between progress reports)
 
 
 class _Scaled:
-    """The partition in t = (theta - c) / s: unit-norm region rows and the mpQP constraints."""
+    """The partition in t = (theta - c) / s: unit-norm region rows (stacked, region i rows
+    ``starts[i]:ends[i]``) and the mpQP constraints; regions' vertices computed when first asked for."""
 
     def __init__(self, partition, lp):
         p = partition.problem
         self.partition = partition
+        self.lp = lp
         self.c, self.s = 0.5 * (p.ub + p.lb), 0.5 * (p.ub - p.lb)
-        self.regions = [to_scaled(r.E, r.e, self.c, self.s) for r in partition.regions]
-        self.boundary = to_scaled(*partition.feasible_set, self.c, self.s)
+        regions = partition.regions
+        self.E, self.e = _scaled_rows(regions.E, regions.e, self.c, self.s)
+        self.starts, self.ends = regions.offsets[:-1], regions.offsets[1:]
+        self.boundary = _scaled_rows(*partition.feasible_set, self.c, self.s)
         self.A, self.b, self.B = p.A, p.b + p.B @ self.c, p.B * self.s      # A z <= b + B t
-        self.E = np.vstack([G for G, _ in self.regions])
-        self.e = np.concatenate([g for _, g in self.regions])
-        self.starts = np.cumsum([0] + [len(g) for _, g in self.regions[:-1]])
-        self.vertices = [_checked_vertices(lp, G, g, (r.center - self.c) / self.s)
-                         for (G, g), r in zip(self.regions, partition.regions)]
+        self._vertices = {}
+
+    def rows(self, i):
+        a, b = self.starts[i], self.ends[i]
+        return self.E[a:b], self.e[a:b]
+
+    def vertices(self, i):
+        if i not in self._vertices:
+            G, g = self.rows(i)
+            center = (self.partition.regions.centers[i] - self.c) / self.s
+            self._vertices[i] = _checked_vertices(self.lp, G, g, center)
+        return self._vertices[i]
 
     def theta(self, t):
         return self.c + self.s * t
 
     def containing(self, t):
         """Indices of the regions that contain t (to ``tol.LOCATE``), deepest first."""
-        if np.any(np.abs(t) > 1 + tol.LOCATE):
+        if np.any(np.abs(t) > 1 + tol.LOCATE) or not len(self.starts):
             return []
         v = np.maximum.reduceat(self.E @ t - self.e, self.starts)
         inside = np.flatnonzero(v <= tol.LOCATE)
         return inside[np.argsort(v[inside], kind="stable")].tolist()
 
 
-def certify_coverage(partition, progress=None) -> dict:
+def _scaled_rows(E, e, c, s):
+    """Half-spaces E theta <= e as unit-norm rows G t <= h with theta = c + s t (polytope.to_scaled, all
+    rows at once)."""
+    G = E * s
+    h = e - E @ c
+    norms = np.sqrt(np.einsum("ij,ij->i", G, G))
+    return G / norms[:, None], h / norms
+
+
+def _on_boundary(scaled: _Scaled):
+    """Which rows lie on a hyperplane of Theta_f's H-representation (same_hyperplane, same orientation)."""
+    E, e = scaled.E, scaled.e
+    on = np.zeros(len(e), dtype=bool)
+    order = np.argsort(e, kind="stable")
+    sorted_e = e[order]
+    for normal, offset in zip(*scaled.boundary):
+        lo = np.searchsorted(sorted_e, offset - SAME_CLOSE, side="left")
+        hi = np.searchsorted(sorted_e, offset + SAME_CLOSE, side="right")
+        if hi > lo:
+            rows = order[lo:hi]
+            rows = rows[np.abs(e[rows] - offset) <= SAME_CLOSE]
+            on[rows[np.max(np.abs(E[rows] - normal), axis=1) <= SAME_CLOSE]] = True
+    return on
+
+
+def certify_coverage(partition, progress=None, jobs=1, thorough=False) -> dict:
     """Check every facet of every region. Returns ``{"coverage": "certified", "facets": ..., "lps": ...}``
     or, at the first failure, ``{"coverage": "hole" | "undecided", "region": i, "facet": f,
-    "point": theta, ...}`` (a hole: the QP is feasible at ``point`` and no region contains it)."""
-    lp = LPCounter()
-    facets = 0
+    "point": theta, ...}`` (a hole: the QP is feasible at ``point`` and no region contains it).
+    ``jobs`` threads share the fast path (the same result for any number); ``thorough`` sends every
+    facet to the thorough path. ``progress(done, total)`` is called with regions done."""
+    lp = LPCounter(warm=False)     # each LP alone: the thorough path's answers do not depend on the path
     with one_blas_thread():
         scaled = _Scaled(partition, lp)
-        for i, (G, g) in enumerate(scaled.regions):
-            for f in range(len(g)):
-                facets += 1
-                verdict = _facet(scaled, lp, i, f)
-                if verdict is not None:
-                    kind, t = verdict
-                    return {"coverage": kind, "region": i, "facet": f, "point": scaled.theta(t).tolist(),
-                            "facets": facets, "lps": lp.count}
-            if progress is not None:
-                progress(i + 1, len(scaled.regions))
-    return {"coverage": "certified", "facets": facets, "lps": lp.count}
+        regions = partition.regions
+        total = len(regions)
+        owner = np.repeat(np.arange(total), np.diff(regions.offsets))
+        nb = regions.neighbours
+        settled = _on_boundary(scaled)
+        fast_lps = np.zeros(len(settled), dtype=np.int64)
+        fast = KERNEL is not None and not thorough and partition.problem.lb.size >= 2
+        pool = ThreadPoolExecutor(jobs) if fast and jobs > 1 else None
+        try:
+            a = 0
+            while a < len(settled):
+                b = min(a + _CHUNK, len(settled))
+                if b < len(settled):             # whole regions only
+                    b = int(regions.offsets[owner[b]])
+                    if b <= a:
+                        b = int(regions.offsets[owner[a] + 1])
+                if fast:
+                    rows = a + np.flatnonzero(~settled[a:b] & (nb.count[a:b] > 0))
+                    verdict, lps = _fast(scaled, rows, owner, nb, pool, jobs)
+                    settled[rows[verdict == 0]] = True
+                    fast_lps[rows] = lps
+                for f in (a + np.flatnonzero(~settled[a:b])).tolist():
+                    i = int(owner[f])
+                    verdict = _facet(scaled, lp, i, f - int(regions.offsets[i]))
+                    if verdict is not None:
+                        kind, t = verdict
+                        return {"coverage": kind, "region": i, "facet": f - int(regions.offsets[i]),
+                                "point": scaled.theta(t).tolist(), "facets": f + 1,
+                                "lps": int(fast_lps[:f + 1].sum()) + lp.count}
+                if progress is not None and b > a:
+                    progress(int(owner[b - 1]) + 1, total)
+                a = b
+        finally:
+            if pool is not None:
+                pool.shutdown()
+    return {"coverage": "certified", "facets": len(settled), "lps": int(fast_lps.sum()) + lp.count}
+
+
+def _fast(scaled: _Scaled, rows, owner, nb, pool, jobs):
+    """The C's verdicts (0 covered by the listed neighbours, 1 for the thorough path) and LP counts for
+    facet rows ``rows``, split over ``jobs`` threads (each facet decided alone: the same for any split)."""
+    verdict, lps = np.ones(len(rows), dtype=np.uint8), np.zeros(len(rows), dtype=np.intc)
+    if not len(rows):
+        return verdict, lps
+    E, e = np.ascontiguousarray(scaled.E), np.ascontiguousarray(scaled.e)
+    offsets = np.ascontiguousarray(scaled.partition.regions.offsets, dtype=np.intc)
+    facet = np.ascontiguousarray(rows, dtype=np.intc)
+    region = np.ascontiguousarray(owner[rows], dtype=np.intc)
+    nb_at = np.ascontiguousarray(nb.at[rows], dtype=np.intc)
+    nb_count = np.ascontiguousarray(nb.count[rows], dtype=np.intc)
+    values = np.ascontiguousarray(nb.values, dtype=np.intc)
+    lib = KERNEL.lib
+    function = lib.cover_facets
+    if function.restype is not ctypes.c_int or function.argtypes is None:
+        function.restype = ctypes.c_int
+        function.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int] + \
+            [ctypes.c_void_p] * 5 + [ctypes.c_double] * 3 + [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+
+    def run(a, b):
+        code = function(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data, b - a,
+                        facet[a:].ctypes.data, region[a:].ctypes.data, nb_at[a:].ctypes.data,
+                        nb_count[a:].ctypes.data, values.ctypes.data, tol.COVER_SLACK, tol.COVER_OFFSET,
+                        tol.COVERAGE, _MAX_PIECES, verdict[a:].ctypes.data, lps[a:].ctypes.data)
+        if code < 0:
+            raise MemoryError("the kernel's cover_facets")
+
+    if pool is None or len(rows) < 2 * jobs:
+        run(0, len(rows))
+    else:
+        bounds = np.linspace(0, len(rows), jobs + 1).astype(int)
+        for future in [pool.submit(run, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]:
+            future.result()
+    return verdict, lps
 
 
 def _facet(scaled: _Scaled, lp: LPCounter, i, f):
     """None if facet f of region i is covered from beyond or bounds Theta_f, else (kind, point t)."""
-    G, g = scaled.regions[i]
+    G, g = scaled.rows(i)
     normal, offset = G[f], g[f]
-    if np.any(same_hyperplane(*scaled.boundary, normal, offset)):
-        return None
     others = np.arange(len(g)) != f
     center, radius = chebyshev(lp, G[others], g[others], normal[None], np.array([offset]))
     if center is None or radius <= tol.COVERAGE:
         return None
     pieces = [(G[others], g[others], frozenset([i]), center, radius)]     # rows, offsets, removed, ball
-    V = scaled.vertices[i]
+    V = scaled.vertices(i)
     corners = None if V is None else V[np.abs(V @ normal - offset) <= tol.VERTEX]
     if corners is not None and len(corners) < len(normal):
         corners = None
-    for j in scaled.partition.regions[i].neighbours[f]:
+    for j in scaled.partition.regions.neighbours[int(scaled.starts[i]) + f]:
         pieces = [part for piece in pieces for part in _minus(scaled, lp, j, piece, normal, offset, corners)]
     for _ in range(_MAX_PIECES):
         if not pieces:
@@ -158,7 +279,7 @@ def _minus(scaled: _Scaled, lp: LPCounter, j, piece, normal, offset, corners):
     normal't = offset, one per cutting facet of region j, each as (rows, offsets, removed, centre,
     radius). Region j's facets on the hyperplane (facing the piece) do not cut, nor do those that all
     ``corners`` (the vertices of the whole facet, if known) satisfy."""
-    Gn, gn = scaled.regions[j]
+    Gn, gn = scaled.rows(j)
     keep = ~same_hyperplane(Gn, gn, -normal, -offset, tol.COVER_OFFSET)
     if corners is not None:
         keep &= np.max(corners @ Gn.T - gn, axis=0) > tol.COVER_SLACK

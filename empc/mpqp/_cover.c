@@ -1,0 +1,367 @@
+/* The coverage certificate's facets in batch (empc/mpqp/coverage.py): is facet F of region R covered by the
+ * regions listed beyond it? One call decides many facets; the Python handles only those left undecided.
+ *
+ * Facet f of region R lies on the hyperplane n't = g0 (unit-norm rows, scaled parameters t in [-1, 1]^n).
+ * In the hyperplane t = x0 + P y (x0 = g0 n, P an orthonormal basis of n's complement, the columns but
+ * one of a Householder reflection), so the facet is the polytope {y : A y <= b} of R's other rows (R lies
+ * in the box, so they bound it; an LP found unbounded leaves the facet to the caller). The pieces of F not
+ * yet covered start as F itself; a listed neighbour N (in its order) removes itself from a piece Q,
+ * relaxed by `slack`. A row a't <= beta of N other than the one facing F (the same hyperplane, opposite,
+ * to `offset_tol`, which does not cut: coverage.py's rule) is passed over when one row of Q or of the box
+ * proves a't <= beta + slack on Q (a = beta_i A_i + r with beta_i > 0: a'y <= beta_i b_i + |r|_1 Y, Y >=
+ * |y|_inf on the box): the rows of a neighbour that continue a row of R across the facet, most of them,
+ * need no LP. The other rows k1, k2, ... leave the parts Q and {a_kp't <= beta_kp + slack, p < q} and
+ * {a_kq't >= beta_kq + slack}, q = 1, 2, ...; a row that does not cut leaves an empty part. A part whose
+ * inscribed ball (in the hyperplane) is proved at most `coverage` is dropped, one with a larger ball is a
+ * new piece, for the next neighbour. F is covered (verdict 0) when no piece is left, or F itself is proved
+ * that thin.
+ *
+ * A part is dropped only on a proof, not on an LP's answer: the Farkas bound of the ball LP's multipliers
+ * lambda >= 0 (max r s.t. A y + |A_i| r <= b, r <= 1: r <= lambda'b + |A'lambda - e_r|_1 max(Y, 1)). The
+ * LPs (lp_max in _lp.c, from a feasible point: the piece's ball centre) only find the multipliers; where
+ * one stops early or its multipliers prove nothing the facet is left to the Python (verdict 1), as is a
+ * piece left once every listed neighbour has been removed, or more than max_pieces pieces. The bounds are
+ * computed in floating point in the hyperplane's coordinates (rounding ~1e-15, well below slack = 1e-8).
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "_lp.h"
+
+int lp_max(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
+           int max_iterations, double above);
+
+#define FLAT 1e-10          /* a row whose normal, projected on the hyperplane, is shorter is constant on it */
+
+typedef struct {
+    int n, k;               /* parameters, hyperplane dimension k = n - 1 */
+    double Y;               /* |y|_inf <= Y on the facet's hyperplane within the box */
+    double boxrows[2 * MAX_N * MAX_N], boxinv2[2 * MAX_N];  /* the box's rows in the hyperplane */
+    /* rows (k + 1 doubles each: a, b) in a growable pool: the facet's own (base) rows first */
+    double *rows;
+    size_t nrows, cap_rows;
+    int base;
+    /* pieces: first extra row, count of extra rows (after the base rows), next neighbour, centre */
+    int *piece_first, *piece_count, *piece_next;
+    double *centres;
+    int npieces, cap_pieces;
+    /* one LP's work */
+    double *A, *b, *y, *x, *cuts;
+    size_t cap_lp;
+    int lps;
+} Ctx;
+
+static double dotk(int k, const double *a, const double *b)
+{
+    double s = 0.0;
+    for (int l = 0; l < k; l++) s += a[l] * b[l];
+    return s;
+}
+
+static int grow_rows(Ctx *c, size_t more)
+{
+    if (c->nrows + more <= c->cap_rows) return 1;
+    size_t cap = 2 * (c->nrows + more) + 64;
+    double *r = realloc(c->rows, cap * (size_t)(c->k + 1) * sizeof(double));
+    if (r == NULL) return 0;
+    c->rows = r, c->cap_rows = cap;
+    return 1;
+}
+
+static int grow_lp(Ctx *c, size_t m)
+{
+    if (m <= c->cap_lp) return 1;
+    size_t cap = 2 * m + 64, k1 = (size_t)c->k + 1;
+    free(c->A);
+    c->A = malloc(cap * (k1 + 4) * sizeof(double) + 2 * k1 * sizeof(double));
+    if (c->A == NULL) return 0;
+    c->b = c->A + cap * k1, c->y = c->b + cap, c->cuts = c->y + cap, c->x = c->cuts + 2 * cap;
+    /* cuts: unused spare; x: 2 (k + 1) */
+    c->cap_lp = cap;
+    return 1;
+}
+
+static int push_piece(Ctx *c, int first, int count, int next, const double *centre)
+{
+    if (c->npieces == c->cap_pieces) {
+        int cap = 2 * c->cap_pieces + 16;
+        int *f = realloc(c->piece_first, (size_t)cap * 3 * sizeof(int));
+        double *ce = realloc(c->centres, (size_t)cap * (size_t)c->k * sizeof(double));
+        if (f == NULL || ce == NULL) {
+            if (f != NULL) c->piece_first = f;
+            if (ce != NULL) c->centres = ce;
+            return 0;
+        }
+        /* the three int arrays live in one block: move the later two to their new places */
+        memmove(f + 2 * cap, f + 2 * c->cap_pieces, (size_t)c->cap_pieces * sizeof(int));
+        memmove(f + cap, f + c->cap_pieces, (size_t)c->cap_pieces * sizeof(int));
+        c->piece_first = f, c->piece_count = f + cap, c->piece_next = f + 2 * cap, c->centres = ce;
+        c->cap_pieces = cap;
+    }
+    int p = c->npieces++;
+    c->piece_first[p] = first, c->piece_count[p] = count, c->piece_next[p] = next;
+    memcpy(c->centres + (size_t)p * c->k, centre, (size_t)c->k * sizeof(double));
+    return 1;
+}
+
+/* The rows of a polytope: the base rows, `count` pool rows from `first`, then `nextra` rows of `extra`
+ * (k + 1 doubles each) into the LP's A (rows of k columns, or k + 1 with the ball's weight column when
+ * `ball`) and b; constant rows (FLAT) that hold at y = 0 are left out (the polytope only grows, and they
+ * hold to FLAT sqrt(k) Y). Returns the number of rows, -1 when a constant row fails by more than that
+ * (the polytope is empty in the box), -2 out of memory. */
+static int assemble(Ctx *c, int first, int count, const double *extra, int nextra, int ball)
+{
+    const int k = c->k, k1 = k + 1, width = ball ? k1 : k;
+    size_t total = (size_t)c->base + count + nextra + 1;
+    if (!grow_lp(c, total)) return -2;
+    int m = 0;
+    for (size_t i = 0; i < (size_t)c->base + count + nextra; i++) {
+        const double *row = i < (size_t)c->base ? c->rows + i * k1
+                          : i < (size_t)c->base + count ? c->rows + ((size_t)first + i - c->base) * k1
+                          : extra + (i - c->base - count) * k1;
+        double w = sqrt(dotk(k, row, row));
+        if (w <= FLAT) {
+            if (row[k] >= 0.0) continue;
+            if (row[k] < -FLAT * sqrt((double)k) * c->Y) return -1;    /* |a'y| <= |a|_1 Y */
+        }
+        double *Ai = c->A + (size_t)m * width;
+        memcpy(Ai, row, (size_t)k * sizeof(double));
+        if (ball) Ai[k] = w;
+        c->b[m++] = row[k];
+    }
+    return m;
+}
+
+/* |A'lambda - cost|_1 over the m rows of A (width columns), and lambda'b in *yb: lambda >= 0 only. */
+static double residual(int m, int width, const double *A, const double *b, const double *lambda,
+                       const double *cost, double *yb)
+{
+    double r = 0.0, s = 0.0;
+    for (int l = 0; l < width; l++) {
+        double t = -cost[l];
+        for (int i = 0; i < m; i++) if (lambda[i] > 0.0) t += lambda[i] * A[(size_t)i * width + l];
+        r += fabs(t);
+    }
+    for (int i = 0; i < m; i++) if (lambda[i] > 0.0) s += lambda[i] * b[i];
+    *yb = s;
+    return r;
+}
+
+/* Is a'y <= d proved on the piece by one of its rows (i in the piece's list `which` of `nw` rows, their
+ * inverse squared norms in inv2): a = beta A_i + r with beta > 0, so a'y <= beta b_i + |r|_1 Y? The
+ * rows of a neighbour that continue a row of R across the facet (most) are settled so; the others are
+ * left to the parts' LPs, where a row that does not cut leaves an empty part. */
+static int proved_below(const Ctx *c, int nw, const double *const *which, const double *inv2, const double *a,
+                        double d)
+{
+    const int k = c->k;
+    for (int i = 0; i < nw; i++) {
+        const double *row = which[i];
+        double beta = dotk(k, a, row) * inv2[i];
+        if (beta <= 0.0) continue;
+        double r = 0.0;
+        for (int l = 0; l < k; l++) r += fabs(a[l] - beta * row[l]);
+        if (beta * row[k] + r * c->Y <= d) return 1;
+    }
+    return 0;
+}
+
+/* The inscribed ball of the part (piece rows, then nextra rows of extra): 0 a ball of radius above
+ * `coverage` (its centre in centre_out), 1 proved at most `coverage` (or empty), 2 not decided, -2 out of
+ * memory. The LP starts from `centre` (a point of the piece) with the radius its least weighted slack. */
+static int part_ball(Ctx *c, int first, int count, const double *extra, int nextra, const double *centre,
+                     double coverage, double *centre_out)
+{
+    const int k = c->k, k1 = k + 1;
+    int m = assemble(c, first, count, extra, nextra, 1);
+    if (m == -1) return 1;
+    if (m < 0) return m;
+    double *A = c->A, *b = c->b, *x = c->x, *cost = c->x + k1;
+    double r0 = 1.0;
+    for (int i = 0; i < m; i++) {
+        double s = (b[i] - dotk(k, A + (size_t)i * k1, centre)) / A[(size_t)i * k1 + k];
+        if (s < r0) r0 = s;
+    }
+    double *cap = A + (size_t)m * k1;       /* r <= 1 */
+    memset(cap, 0, (size_t)k1 * sizeof(double));
+    cap[k] = 1.0;
+    b[m++] = 1.0;
+    memcpy(x, centre, (size_t)k * sizeof(double));
+    x[k] = r0;
+    memset(cost, 0, (size_t)k1 * sizeof(double));
+    cost[k] = 1.0;
+    c->lps++;
+    int status = lp_max(m, k1, A, b, cost, x, c->y, 50 * (m + k1), INFINITY);
+    if (status != 0) return 2;
+    if (x[k] > coverage) {
+        for (int i = 0; i < m; i++)          /* the centre inside, for the LPs that start from it */
+            if (dotk(k1, A + (size_t)i * k1, x) - b[i] > 1e-9) return 2;
+        memcpy(centre_out, x, (size_t)k * sizeof(double));
+        return 0;
+    }
+    double yb, r = residual(m, k1, A, b, c->y, cost, &yb);
+    return yb + r * (c->Y > 1.0 ? c->Y : 1.0) <= coverage ? 1 : 2;
+}
+
+/* One facet: 0 covered by the listed neighbours, 1 left to the caller, -2 out of memory. */
+static int one_facet(Ctx *c, const double *G, const double *g, const int *offsets, int region, int f,
+                     int nnb, const int *nb, double slack, double offset_tol, double coverage, int max_pieces)
+{
+    const int n = c->n, k = c->k, k1 = k + 1;
+    const double *normal = G + (size_t)f * n, g0 = g[f];
+    /* Householder: H = I - 2 v v' / v'v, v = normal + sign(normal_p) e_p maps normal to -sign e_p; P its
+     * columns but p */
+    int p = 0;
+    for (int l = 1; l < n; l++) if (fabs(normal[l]) > fabs(normal[p])) p = l;
+    double v[MAX_N], x0[MAX_N], P[MAX_N * MAX_N];    /* P row-major n x k */
+    memcpy(v, normal, (size_t)n * sizeof(double));
+    v[p] += normal[p] >= 0.0 ? 1.0 : -1.0;
+    double vv = dotk(n, v, v);
+    for (int i = 0; i < n; i++) {
+        x0[i] = g0 * normal[i];
+        for (int l = 0, col = 0; l < n; l++) {
+            if (l == p) continue;
+            P[i * k + col++] = (i == l ? 1.0 : 0.0) - 2.0 * v[i] * v[l] / vv;
+        }
+    }
+    double x0norm = sqrt(dotk(n, x0, x0));
+    c->Y = sqrt((double)n) + x0norm + 1e-6;
+    /* base rows: R's other rows (bounded: R lies in the box; an unbounded LP leaves the facet to the
+     * caller) */
+    const int a0 = offsets[region], a1 = offsets[region + 1];
+    c->nrows = 0;
+    if (!grow_rows(c, (size_t)(a1 - a0))) return -2;
+    for (int i = a0; i < a1; i++) {
+        if (i == f) continue;
+        double *row = c->rows + c->nrows * k1;
+        const double *a = G + (size_t)i * n;
+        for (int col = 0; col < k; col++) {
+            double s = 0.0;
+            for (int l = 0; l < n; l++) s += a[l] * P[l * k + col];
+            row[col] = s;
+        }
+        row[k] = g[i] - dotk(n, a, x0);
+        c->nrows++;
+    }
+    c->base = (int)c->nrows;
+    for (int i = 0; i < 2 * n; i++) {                   /* row i: (i odd ? -1 : 1) e_(i / 2) t <= 1 */
+        double *row = c->boxrows + (size_t)i * k1, sign = i % 2 ? -1.0 : 1.0;
+        for (int col = 0; col < k; col++) row[col] = sign * P[(i / 2) * k + col];
+        row[k] = 1.0 - sign * x0[i / 2];
+        double w2 = dotk(k, row, row);
+        c->boxinv2[i] = w2 > FLAT * FLAT ? 1.0 / w2 : 0.0;
+    }
+    c->npieces = 0;
+    /* F itself */
+    double zero[MAX_N], centre[MAX_N];
+    memset(zero, 0, sizeof zero);
+    int status = part_ball(c, 0, 0, NULL, 0, zero, coverage, centre);
+    if (status == 1) return 0;
+    if (status != 0) return status == 2 ? 1 : status;
+    if (!push_piece(c, (int)c->nrows, 0, 0, centre)) return -2;
+    int examined = 0;
+    while (c->npieces > 0) {
+        if (++examined > max_pieces) return 1;
+        int q = --c->npieces, first = c->piece_first[q], count = c->piece_count[q], next = c->piece_next[q];
+        double here[MAX_N];
+        memcpy(here, c->centres + (size_t)q * k, (size_t)k * sizeof(double));
+        if (next >= nnb) return 1;                   /* a piece beyond every listed neighbour */
+        int j = nb[next];
+        if (j == region) {
+            if (!push_piece(c, first, count, next + 1, here)) return -2;
+            continue;
+        }
+        /* the cutting rows of neighbour j, as rows of the hyperplane (a, beta + slack), in its order */
+        const int b0 = offsets[j], b1 = offsets[j + 1], nw = c->base + count;
+        double *cuts = malloc((size_t)(b1 - b0 + 1) * k1 * sizeof(double) + (size_t)(nw + 2 * n) * sizeof(double)
+                              + (size_t)(nw + 2 * n) * sizeof(double *));
+        if (cuts == NULL) return -2;
+        double *inv2 = cuts + (size_t)(b1 - b0 + 1) * k1;
+        const double **which = (const double **)(inv2 + nw + 2 * n);
+        int ncuts = 0, used = 0;
+        for (int i = 0; i < 2 * n; i++) {           /* the box's rows +-e_l t <= 1, as candidates only */
+            double *row = c->boxrows + (size_t)i * k1;
+            which[used] = row, inv2[used++] = c->boxinv2[i];
+        }
+        for (int i = 0; i < nw; i++) {
+            const double *row = i < c->base ? c->rows + (size_t)i * k1 : c->rows + ((size_t)first + i - c->base) * k1;
+            double w2 = dotk(k, row, row);
+            if (w2 <= FLAT * FLAT) continue;
+            which[used] = row, inv2[used++] = 1.0 / w2;
+        }
+        for (int i = b0; i < b1; i++) {
+            const double *a = G + (size_t)i * n;
+            double diff = fabs(g[i] + g0);
+            for (int l = 0; l < n && diff <= offset_tol; l++) diff = fmax(diff, fabs(a[l] + normal[l]));
+            if (diff <= offset_tol) continue;        /* the facing facet does not cut */
+            double *row = cuts + (size_t)ncuts * k1;
+            for (int col = 0; col < k; col++) {
+                double s = 0.0;
+                for (int l = 0; l < n; l++) s += a[l] * P[l * k + col];
+                row[col] = s;
+            }
+            row[k] = g[i] + slack - dotk(n, a, x0);
+            if (!proved_below(c, used, which, inv2, row, row[k])) ncuts++;
+        }
+        /* the parts: earlier cuts held, cut q reversed */
+        for (int qq = 0; qq < ncuts; qq++) {
+            double *row = cuts + (size_t)qq * k1;
+            for (int col = 0; col <= k; col++) row[col] = -row[col];
+            double out[MAX_N];
+            status = part_ball(c, first, count, cuts, qq + 1, here, coverage, out);
+            for (int col = 0; col <= k; col++) row[col] = -row[col];
+            if (status == 1) continue;
+            if (status != 0) {
+                free(cuts);
+                return status == 2 ? 1 : status;
+            }
+            /* the new piece: the parent's extra rows, then cuts 0..qq-1 and cut qq reversed */
+            size_t at = c->nrows;
+            if (!grow_rows(c, (size_t)count + qq + 1)) {
+                free(cuts);
+                return -2;
+            }
+            memmove(c->rows + at * k1, c->rows + (size_t)first * k1, (size_t)count * k1 * sizeof(double));
+            memcpy(c->rows + (at + count) * k1, cuts, (size_t)(qq + 1) * k1 * sizeof(double));
+            double *last = c->rows + (at + count + qq) * k1;
+            for (int col = 0; col <= k; col++) last[col] = -last[col];
+            c->nrows += (size_t)count + qq + 1;
+            if (!push_piece(c, (int)at, count + qq + 1, next + 1, out)) {
+                free(cuts);
+                return -2;
+            }
+        }
+        free(cuts);
+    }
+    return 0;
+}
+
+/* Facets facet[t] (rows of G, g: n columns, unit norm) of regions region[t] (rows offsets[r] ..
+ * offsets[r + 1] - 1), each with the neighbours nb[nb_at[t] .. nb_at[t] + nb_count[t] - 1]: verdict[t] 0
+ * covered, 1 left to the caller; lps[t] the LPs solved for it. Returns 0, or -1 out of memory (verdicts
+ * from the failing facet on are 1). */
+int cover_facets(int n, const double *G, const double *g, const int *offsets, int count, const int *facet,
+                 const int *region, const int *nb_at, const int *nb_count, const int *nb, double slack,
+                 double offset_tol, double coverage, int max_pieces, unsigned char *verdict, int *lps)
+{
+    Ctx c;
+    memset(&c, 0, sizeof c);
+    c.n = n, c.k = n - 1;
+    int code = 0;
+    for (int t = 0; t < count; t++) verdict[t] = 1, lps[t] = 0;
+    if (n < 2 || n > MAX_N) return 0;
+    for (int t = 0; t < count; t++) {
+        c.lps = 0;
+        int s = one_facet(&c, G, g, offsets, region[t], facet[t], nb_count[t], nb + nb_at[t], slack, offset_tol,
+                          coverage, max_pieces);
+        lps[t] = c.lps;
+        if (s < 0) {
+            code = -1;
+            break;
+        }
+        verdict[t] = (unsigned char)s;
+    }
+    free(c.rows), free(c.piece_first), free(c.centres), free(c.A);
+    return code;
+}
