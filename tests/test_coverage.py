@@ -8,6 +8,7 @@ import pytest
 
 from empc import build_mpqp, solve_mpqp
 from empc.mpqp import Partition, solve_qp
+from empc.mpqp.partition import Ragged
 from empc.mpqp.coverage import certify_coverage
 
 from test_formulation import example
@@ -138,10 +139,14 @@ def test_the_fast_path_settles_the_facets_between_neighbours(cartpole_nu):
     scaled = coverage._Scaled(partition, LPCounter())
     nb = partition.regions.neighbours
     owner = np.repeat(np.arange(len(partition.regions)), np.diff(partition.regions.offsets))
-    rows = np.flatnonzero(~coverage._on_boundary(scaled) & (nb.count > 0))
+    rows = np.flatnonzero(~coverage._on_boundary(scaled))
     verdict, lps = coverage._fast(scaled, rows, owner, nb, None, 1)
     assert len(rows) > 10_000 and not verdict.any()
     assert lps.sum() < 3 * len(rows)
+    # without the neighbour lists the C finds the regions beyond by point location, still all of them
+    blind = Ragged.of([() for _ in range(len(nb))])
+    verdict, lps = coverage._fast(scaled, rows, owner, blind, None, 1)
+    assert not verdict.any()
 
 
 def test_a_removed_region_is_a_hole_in_a_large_partition(cartpole_nu):

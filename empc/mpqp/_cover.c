@@ -31,8 +31,17 @@
 
 int lp_max(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
            int max_iterations, double above);
+int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
+            int max_iterations, double above, int *W, int *size, double *QR);
+
+#define LP_ABOVE 4          /* simplex stopped at a point beyond `above` (as in _lp.c) */
 
 #define FLAT 1e-10          /* a row whose normal, projected on the hyperplane, is shorter is constant on it */
+
+typedef struct {
+    int first, count, next, loc_first, loc_count;
+    double radius;
+} Piece;
 
 typedef struct {
     int n, k;               /* parameters, hyperplane dimension k = n - 1 */
@@ -42,13 +51,20 @@ typedef struct {
     double *rows;
     size_t nrows, cap_rows;
     int base;
-    /* pieces: first extra row, count of extra rows (after the base rows), next neighbour, centre */
-    int *piece_first, *piece_count, *piece_next;
+    /* pieces: their extra rows (after the base rows) in the pool, the next listed neighbour to remove,
+     * the regions located beyond them (in the int pool `located`), their balls */
+    Piece *pieces;
     double *centres;
     int npieces, cap_pieces;
+    int *located;
+    size_t nlocated, cap_located;
+    /* point location: regions' neighbour lists (per row), a stamp per region */
+    const int *row_at, *row_count, *values;
+    int regions, *mark, stamp;
     /* one LP's work */
     double *A, *b, *y, *x, *cuts;
     size_t cap_lp;
+    double QR[2 * MAX_N * MAX_N];                 /* the working set's factors between the LPs of a piece */
     int lps;
 } Ctx;
 
@@ -82,26 +98,29 @@ static int grow_lp(Ctx *c, size_t m)
     return 1;
 }
 
-static int push_piece(Ctx *c, int first, int count, int next, const double *centre)
+static int push_piece(Ctx *c, Piece piece, const double *centre)
 {
     if (c->npieces == c->cap_pieces) {
         int cap = 2 * c->cap_pieces + 16;
-        int *f = realloc(c->piece_first, (size_t)cap * 3 * sizeof(int));
+        Piece *p = realloc(c->pieces, (size_t)cap * sizeof(Piece));
+        if (p != NULL) c->pieces = p;
         double *ce = realloc(c->centres, (size_t)cap * (size_t)c->k * sizeof(double));
-        if (f == NULL || ce == NULL) {
-            if (f != NULL) c->piece_first = f;
-            if (ce != NULL) c->centres = ce;
-            return 0;
-        }
-        /* the three int arrays live in one block: move the later two to their new places */
-        memmove(f + 2 * cap, f + 2 * c->cap_pieces, (size_t)c->cap_pieces * sizeof(int));
-        memmove(f + cap, f + c->cap_pieces, (size_t)c->cap_pieces * sizeof(int));
-        c->piece_first = f, c->piece_count = f + cap, c->piece_next = f + 2 * cap, c->centres = ce;
+        if (ce != NULL) c->centres = ce;
+        if (p == NULL || ce == NULL) return 0;
         c->cap_pieces = cap;
     }
-    int p = c->npieces++;
-    c->piece_first[p] = first, c->piece_count[p] = count, c->piece_next[p] = next;
-    memcpy(c->centres + (size_t)p * c->k, centre, (size_t)c->k * sizeof(double));
+    c->pieces[c->npieces] = piece;
+    memcpy(c->centres + (size_t)c->npieces++ * c->k, centre, (size_t)c->k * sizeof(double));
+    return 1;
+}
+
+static int grow_located(Ctx *c, size_t more)
+{
+    if (c->nlocated + more <= c->cap_located) return 1;
+    size_t cap = 2 * (c->nlocated + more) + 64;
+    int *l = realloc(c->located, cap * sizeof(int));
+    if (l == NULL) return 0;
+    c->located = l, c->cap_located = cap;
     return 1;
 }
 
@@ -171,7 +190,7 @@ static int proved_below(const Ctx *c, int nw, const double *const *which, const 
  * `coverage` (its centre in centre_out), 1 proved at most `coverage` (or empty), 2 not decided, -2 out of
  * memory. The LP starts from `centre` (a point of the piece) with the radius its least weighted slack. */
 static int part_ball(Ctx *c, int first, int count, const double *extra, int nextra, const double *centre,
-                     double coverage, double *centre_out)
+                     double coverage, double *centre_out, double *radius_out)
 {
     const int k = c->k, k1 = k + 1;
     int m = assemble(c, first, count, extra, nextra, 1);
@@ -198,15 +217,89 @@ static int part_ball(Ctx *c, int first, int count, const double *extra, int next
         for (int i = 0; i < m; i++)          /* the centre inside, for the LPs that start from it */
             if (dotk(k1, A + (size_t)i * k1, x) - b[i] > 1e-9) return 2;
         memcpy(centre_out, x, (size_t)k * sizeof(double));
+        *radius_out = x[k];
         return 0;
     }
     double yb, r = residual(m, k1, A, b, c->y, cost, &yb);
     return yb + r * (c->Y > 1.0 ? c->Y : 1.0) <= coverage ? 1 : 2;
 }
 
+/* The largest violation of region r's rows at t (n columns), stopping at the first above margin. */
+static double violation(int n, const double *G, const double *g, const int *offsets, int r, const double *t,
+                        double margin)
+{
+    double worst = -INFINITY;
+    for (int i = offsets[r]; i < offsets[r + 1]; i++) {
+        double v = dotk(n, G + (size_t)i * n, t) - g[i];
+        if (v > margin) return v;
+        if (v > worst) worst = v;
+    }
+    return worst;
+}
+
+static int removed(int r, int region, int nnb, const int *nb, const int *loc, int nloc)
+{
+    if (r == region) return 1;
+    for (int i = 0; i < nnb; i++) if (nb[i] == r) return 1;
+    for (int i = 0; i < nloc; i++) if (loc[i] == r) return 1;
+    return 0;
+}
+
+/* A region not removed from the piece (R, the listed neighbours, the located ones) holding (to margin) a
+ * point t0 + h normal, h = step, step / 10, .., step / 1e4, 0 in turn (none beyond the box, to margin):
+ * first among the neighbours of the removed regions (their rows' lists), then among all; the deepest,
+ * the first in order on a tie. -1 if none. Any region holding the point serves: its removal is proved. */
+static int region_beyond(Ctx *c, const double *G, const double *g, const int *offsets, int region, int nnb,
+                         const int *nb, const int *loc, int nloc, const double *t0, const double *normal,
+                         double step, double margin)
+{
+    const int n = c->n;
+    for (int pass = 0; pass < 2; pass++) {
+        double h = step;
+        for (int s = 0; s < 6; s++, h = s < 5 ? h / 10.0 : 0.0) {
+            double t[MAX_N];
+            int outside = 0;
+            for (int l = 0; l < n; l++) {
+                t[l] = t0[l] + h * normal[l];
+                outside |= fabs(t[l]) > 1.0 + margin;
+            }
+            if (outside) continue;
+            int best = -1;
+            double best_v = INFINITY;
+            if (pass == 0) {
+                if (++c->stamp == 0x7fffffff) {
+                    memset(c->mark, 0, (size_t)c->regions * sizeof(int));
+                    c->stamp = 1;
+                }
+                for (int q = -1; q < nnb + nloc; q++) {
+                    int owner = q < 0 ? region : q < nnb ? nb[q] : loc[q - nnb];
+                    if (owner < 0 || owner >= c->regions) continue;
+                    for (int i = offsets[owner]; i < offsets[owner + 1]; i++)
+                        for (int e = c->row_at[i]; e < c->row_at[i] + c->row_count[i]; e++) {
+                            int r = c->values[e];
+                            if (r < 0 || r >= c->regions || c->mark[r] == c->stamp) continue;
+                            c->mark[r] = c->stamp;
+                            if (removed(r, region, nnb, nb, loc, nloc)) continue;
+                            double v = violation(n, G, g, offsets, r, t, margin);
+                            if (v <= margin && (v < best_v || (v == best_v && r < best))) best = r, best_v = v;
+                        }
+                }
+            } else {
+                for (int r = 0; r < c->regions; r++) {
+                    double v = violation(n, G, g, offsets, r, t, margin);
+                    if (v <= margin && v < best_v && !removed(r, region, nnb, nb, loc, nloc)) best = r, best_v = v;
+                }
+            }
+            if (best >= 0) return best;
+        }
+    }
+    return -1;
+}
+
 /* One facet: 0 covered by the listed neighbours, 1 left to the caller, -2 out of memory. */
 static int one_facet(Ctx *c, const double *G, const double *g, const int *offsets, int region, int f,
-                     int nnb, const int *nb, double slack, double offset_tol, double coverage, int max_pieces)
+                     int nnb, const int *nb, double slack, double offset_tol, double coverage, double step,
+                     int max_pieces)
 {
     const int n = c->n, k = c->k, k1 = k + 1;
     const double *normal = G + (size_t)f * n, g0 = g[f];
@@ -253,24 +346,36 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
         c->boxinv2[i] = w2 > FLAT * FLAT ? 1.0 / w2 : 0.0;
     }
     c->npieces = 0;
+    c->nlocated = 0;
     /* F itself */
-    double zero[MAX_N], centre[MAX_N];
+    double zero[MAX_N], centre[MAX_N], radius;
     memset(zero, 0, sizeof zero);
-    int status = part_ball(c, 0, 0, NULL, 0, zero, coverage, centre);
+    int status = part_ball(c, 0, 0, NULL, 0, zero, coverage, centre, &radius);
     if (status == 1) return 0;
     if (status != 0) return status == 2 ? 1 : status;
-    if (!push_piece(c, (int)c->nrows, 0, 0, centre)) return -2;
+    if (!push_piece(c, (Piece){(int)c->nrows, 0, 0, 0, 0, radius}, centre)) return -2;
     int examined = 0;
     while (c->npieces > 0) {
         if (++examined > max_pieces) return 1;
-        int q = --c->npieces, first = c->piece_first[q], count = c->piece_count[q], next = c->piece_next[q];
+        Piece piece = c->pieces[--c->npieces];
+        const int first = piece.first, count = piece.count, next = piece.next;
         double here[MAX_N];
-        memcpy(here, c->centres + (size_t)q * k, (size_t)k * sizeof(double));
-        if (next >= nnb) return 1;                   /* a piece beyond every listed neighbour */
-        int j = nb[next];
-        if (j == region) {
-            if (!push_piece(c, first, count, next + 1, here)) return -2;
-            continue;
+        memcpy(here, c->centres + (size_t)c->npieces * k, (size_t)k * sizeof(double));
+        int j, located = next >= nnb;
+        if (!located) {
+            j = nb[next];
+            if (j == region || j < 0 || j >= c->regions) {
+                piece.next++;
+                if (!push_piece(c, piece, here)) return -2;
+                continue;
+            }
+        } else {
+            /* beyond every listed neighbour: a region holding a point just beyond the piece's centre */
+            double t0[MAX_N];
+            for (int i = 0; i < n; i++) t0[i] = x0[i] + dotk(k, P + (size_t)i * k, here);
+            j = region_beyond(c, G, g, offsets, region, nnb, nb, c->located + piece.loc_first, piece.loc_count,
+                              t0, normal, fmin(step, 0.25 * piece.radius), slack);
+            if (j < 0) return 1;                     /* none: the caller's (Theta_f's boundary, a hole) */
         }
         /* the cutting rows of neighbour j, as rows of the hyperplane (a, beta + slack), in its order */
         const int b0 = offsets[j], b1 = offsets[j + 1], nw = c->base + count;
@@ -279,7 +384,8 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
         if (cuts == NULL) return -2;
         double *inv2 = cuts + (size_t)(b1 - b0 + 1) * k1;
         const double **which = (const double **)(inv2 + nw + 2 * n);
-        int ncuts = 0, used = 0;
+        int ncuts = 0, used = 0, m = -3, W[MAX_N], size = 0;
+        double xs[MAX_N];
         for (int i = 0; i < 2 * n; i++) {           /* the box's rows +-e_l t <= 1, as candidates only */
             double *row = c->boxrows + (size_t)i * k1;
             which[used] = row, inv2[used++] = c->boxinv2[i];
@@ -302,14 +408,38 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
                 row[col] = s;
             }
             row[k] = g[i] + slack - dotk(n, a, x0);
-            if (!proved_below(c, used, which, inv2, row, row[k])) ncuts++;
+            if (proved_below(c, used, which, inv2, row, row[k])) continue;
+            /* max a'y over the piece, from where the last of its LPs ended (its vertex, working set and
+             * factors), the first from its centre: a bound proves the row does not cut, or the LP stops at
+             * a point beyond it */
+            if (m == -3) {
+                m = assemble(c, first, count, NULL, 0, 0);
+                if (m == -2) {
+                    free(cuts);
+                    return -2;
+                }
+                memcpy(xs, here, (size_t)k * sizeof(double));
+                size = 0;
+            }
+            if (m == -1) continue;                   /* the piece is empty */
+            c->lps++;
+            int st = simplex(m, k, c->A, c->b, row, xs, c->y, 50 * (m + k), row[k], W, &size, c->QR);
+            if (st == 0) {
+                double yb, r = residual(m, k, c->A, c->b, c->y, row, &yb);
+                if (yb + r * c->Y <= row[k]) continue;
+            } else if (st != LP_ABOVE) {
+                memcpy(xs, here, (size_t)k * sizeof(double));
+                size = 0;
+            }
+            ncuts++;
         }
+        if (m == -1) ncuts = 0;
         /* the parts: earlier cuts held, cut q reversed */
         for (int qq = 0; qq < ncuts; qq++) {
             double *row = cuts + (size_t)qq * k1;
             for (int col = 0; col <= k; col++) row[col] = -row[col];
-            double out[MAX_N];
-            status = part_ball(c, first, count, cuts, qq + 1, here, coverage, out);
+            double out[MAX_N], r_out;
+            status = part_ball(c, first, count, cuts, qq + 1, here, coverage, out, &r_out);
             for (int col = 0; col <= k; col++) row[col] = -row[col];
             if (status == 1) continue;
             if (status != 0) {
@@ -327,7 +457,20 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
             double *last = c->rows + (at + count + qq) * k1;
             for (int col = 0; col <= k; col++) last[col] = -last[col];
             c->nrows += (size_t)count + qq + 1;
-            if (!push_piece(c, (int)at, count + qq + 1, next + 1, out)) {
+            Piece child = {(int)at, count + qq + 1, located ? next : next + 1, piece.loc_first, piece.loc_count,
+                           r_out};
+            if (located) {                           /* its located regions: the parent's and j */
+                if (!grow_located(c, (size_t)piece.loc_count + 1)) {
+                    free(cuts);
+                    return -2;
+                }
+                child.loc_first = (int)c->nlocated;
+                memmove(c->located + c->nlocated, c->located + piece.loc_first, (size_t)piece.loc_count * sizeof(int));
+                c->located[c->nlocated + piece.loc_count] = j;
+                c->nlocated += (size_t)piece.loc_count + 1;
+                child.loc_count++;
+            }
+            if (!push_piece(c, child, out)) {
                 free(cuts);
                 return -2;
             }
@@ -338,23 +481,30 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
 }
 
 /* Facets facet[t] (rows of G, g: n columns, unit norm) of regions region[t] (rows offsets[r] ..
- * offsets[r + 1] - 1), each with the neighbours nb[nb_at[t] .. nb_at[t] + nb_count[t] - 1]: verdict[t] 0
- * covered, 1 left to the caller; lps[t] the LPs solved for it. Returns 0, or -1 out of memory (verdicts
- * from the failing facet on are 1). */
-int cover_facets(int n, const double *G, const double *g, const int *offsets, int count, const int *facet,
-                 const int *region, const int *nb_at, const int *nb_count, const int *nb, double slack,
-                 double offset_tol, double coverage, int max_pieces, unsigned char *verdict, int *lps)
+ * offsets[r + 1] - 1, r < regions); row i's neighbours are values[row_at[i] .. row_at[i] + row_count[i] - 1]
+ * (the enumerator's lists, tried first in their order, then point location from their regions' lists and
+ * then all regions; steps beyond a piece: min(step, radius / 4) .. 1e-4 of it, and 0, as coverage.py's
+ * _region_beyond). verdict[t] 0 covered, 1 left to the caller; lps[t] the LPs solved for it. Returns 0,
+ * or -1 out of memory (verdicts from the failing facet on are 1). */
+int cover_facets(int n, const double *G, const double *g, const int *offsets, int regions, const int *row_at,
+                 const int *row_count, const int *values, int count, const int *facet, const int *region,
+                 double slack, double offset_tol, double coverage, double step, int max_pieces,
+                 unsigned char *verdict, int *lps)
 {
     Ctx c;
     memset(&c, 0, sizeof c);
     c.n = n, c.k = n - 1;
+    c.row_at = row_at, c.row_count = row_count, c.values = values, c.regions = regions;
     int code = 0;
     for (int t = 0; t < count; t++) verdict[t] = 1, lps[t] = 0;
     if (n < 2 || n > MAX_N) return 0;
+    c.mark = calloc((size_t)regions + 1, sizeof(int));
+    if (c.mark == NULL) return -1;
     for (int t = 0; t < count; t++) {
         c.lps = 0;
-        int s = one_facet(&c, G, g, offsets, region[t], facet[t], nb_count[t], nb + nb_at[t], slack, offset_tol,
-                          coverage, max_pieces);
+        int f = facet[t];
+        int s = one_facet(&c, G, g, offsets, region[t], f, row_count[f], values + row_at[f], slack, offset_tol,
+                          coverage, step, max_pieces);
         lps[t] = c.lps;
         if (s < 0) {
             code = -1;
@@ -362,6 +512,34 @@ int cover_facets(int n, const double *G, const double *g, const int *offsets, in
         }
         verdict[t] = (unsigned char)s;
     }
-    free(c.rows), free(c.piece_first), free(c.centres), free(c.A);
+    free(c.rows), free(c.pieces), free(c.centres), free(c.A), free(c.located), free(c.mark);
     return code;
+}
+
+/* The regions that hold t to `margin` (every row's violation G_i t - g_i at most margin), in order: their
+ * indices in found and their largest violations in value; a region is left at its first row violated by
+ * more, and regions whose box (lo, hi, count x n; NULL for none) misses t are passed over. Returns how
+ * many were found: coverage.py's point location. */
+int regions_holding(int n, const double *G, const double *g, const int *offsets, int count, const double *lo,
+                    const double *hi, const double *t, double margin, int *found, double *value)
+{
+    int k = 0;
+    for (int r = 0; r < count; r++) {
+        if (lo != NULL) {
+            int out = 0;
+            for (int l = 0; l < n && !out; l++)
+                out = t[l] < lo[(size_t)r * n + l] || t[l] > hi[(size_t)r * n + l];
+            if (out) continue;
+        }
+        double worst = -INFINITY;
+        int i = offsets[r];
+        for (; i < offsets[r + 1]; i++) {
+            double v = dotk(n, G + (size_t)i * n, t) - g[i];
+            if (v > margin) break;
+            if (v > worst) worst = v;
+        }
+        if (i < offsets[r + 1]) continue;
+        found[k] = r, value[k++] = worst;
+    }
+    return k;
 }

@@ -108,7 +108,7 @@ static void drop_column(int n, int k, int drop, double *Q, double *R)
  * step. QR (2 n n doubles; NULL only without a working set given) holds the working set's factors Q and
  * R (columns of Q, then the rows of R, both of stride n): on entry those of the given W (where the LP
  * that ended there left them, instead of factoring W again), on return the last W's. */
-static int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
+int simplex(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
                    int max_iterations, double above, int *W, int *size, double *QR)
 {
     int k, status = LP_ITERATIONS;

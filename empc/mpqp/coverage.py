@@ -53,6 +53,7 @@ from .polytope import SAME_CLOSE, LPCounter, chebyshev, same_hyperplane, vertice
 from .qp import solve_qp
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
+_C_MAX_PIECES = 5000   # pieces of one facet the C examines before it leaves the facet to the Python
 _CHUNK = 16384         # facets per batch of the fast path (between progress reports)
 
 
@@ -71,6 +72,7 @@ class _Scaled:
         self.boundary = _scaled_rows(*partition.feasible_set, self.c, self.s)
         self.A, self.b, self.B = p.A, p.b + p.B @ self.c, p.B * self.s      # A z <= b + B t
         self._vertices = {}
+        self._holding = None
 
     def rows(self, i):
         a, b = self.starts[i], self.ends[i]
@@ -87,12 +89,29 @@ class _Scaled:
         return self.c + self.s * t
 
     def containing(self, t):
-        """Indices of the regions that contain t (to ``tol.LOCATE``), deepest first."""
+        """Indices of the regions that contain t (to ``tol.LOCATE``), deepest first; with the kernel by
+        the C (regions_holding in _cover.c: a region is left at its first row violated)."""
         if np.any(np.abs(t) > 1 + tol.LOCATE) or not len(self.starts):
             return []
-        v = np.maximum.reduceat(self.E @ t - self.e, self.starts)
-        inside = np.flatnonzero(v <= tol.LOCATE)
-        return inside[np.argsort(v[inside], kind="stable")].tolist()
+        if KERNEL is None:
+            v = np.maximum.reduceat(self.E @ t - self.e, self.starts)
+            inside = np.flatnonzero(v <= tol.LOCATE)
+            return inside[np.argsort(v[inside], kind="stable")].tolist()
+        if self._holding is None:
+            self._found, self._value = np.empty(len(self.starts), dtype=np.intc), np.empty(len(self.starts))
+            function = KERNEL.lib.regions_holding
+            function.restype = ctypes.c_int
+            function.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 3 + \
+                [ctypes.c_double] + [ctypes.c_void_p] * 2
+            self._holding = function
+            self._contiguous = (np.ascontiguousarray(self.E), np.ascontiguousarray(self.e),
+                                np.ascontiguousarray(self.partition.regions.offsets, dtype=np.intc))
+        E, e, offsets = self._contiguous
+        t = np.ascontiguousarray(t, dtype=float)
+        count = self._holding(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data, len(offsets) - 1,
+                              None, None, t.ctypes.data, tol.LOCATE, self._found.ctypes.data, self._value.ctypes.data)
+        found, v = self._found[:count], self._value[:count]
+        return found[np.argsort(v, kind="stable")].tolist()
 
 
 def _scaled_rows(E, e, c, s):
@@ -146,7 +165,7 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False) -> dict:
                     if b <= a:
                         b = int(regions.offsets[owner[a] + 1])
                 if fast:
-                    rows = a + np.flatnonzero(~settled[a:b] & (nb.count[a:b] > 0))
+                    rows = a + np.flatnonzero(~settled[a:b])
                     verdict, lps = _fast(scaled, rows, owner, nb, pool, jobs)
                     settled[rows[verdict == 0]] = True
                     fast_lps[rows] = lps
@@ -168,8 +187,8 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False) -> dict:
 
 
 def _fast(scaled: _Scaled, rows, owner, nb, pool, jobs):
-    """The C's verdicts (0 covered by the listed neighbours, 1 for the thorough path) and LP counts for
-    facet rows ``rows``, split over ``jobs`` threads (each facet decided alone: the same for any split)."""
+    """The C's verdicts (0 covered, 1 for the thorough path) and LP counts for facet rows ``rows``, split
+    over ``jobs`` threads (each facet decided alone: the same for any split)."""
     verdict, lps = np.ones(len(rows), dtype=np.uint8), np.zeros(len(rows), dtype=np.intc)
     if not len(rows):
         return verdict, lps
@@ -177,21 +196,18 @@ def _fast(scaled: _Scaled, rows, owner, nb, pool, jobs):
     offsets = np.ascontiguousarray(scaled.partition.regions.offsets, dtype=np.intc)
     facet = np.ascontiguousarray(rows, dtype=np.intc)
     region = np.ascontiguousarray(owner[rows], dtype=np.intc)
-    nb_at = np.ascontiguousarray(nb.at[rows], dtype=np.intc)
-    nb_count = np.ascontiguousarray(nb.count[rows], dtype=np.intc)
+    row_at, row_count = np.ascontiguousarray(nb.at, dtype=np.intc), np.ascontiguousarray(nb.count, dtype=np.intc)
     values = np.ascontiguousarray(nb.values, dtype=np.intc)
-    lib = KERNEL.lib
-    function = lib.cover_facets
-    if function.restype is not ctypes.c_int or function.argtypes is None:
-        function.restype = ctypes.c_int
-        function.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int] + \
-            [ctypes.c_void_p] * 5 + [ctypes.c_double] * 3 + [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+    function = KERNEL.lib.cover_facets
+    function.restype = ctypes.c_int
+    function.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 3 + \
+        [ctypes.c_int] + [ctypes.c_void_p] * 2 + [ctypes.c_double] * 4 + [ctypes.c_int] + [ctypes.c_void_p] * 2
 
     def run(a, b):
-        code = function(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data, b - a,
-                        facet[a:].ctypes.data, region[a:].ctypes.data, nb_at[a:].ctypes.data,
-                        nb_count[a:].ctypes.data, values.ctypes.data, tol.COVER_SLACK, tol.COVER_OFFSET,
-                        tol.COVERAGE, _MAX_PIECES, verdict[a:].ctypes.data, lps[a:].ctypes.data)
+        code = function(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data, len(offsets) - 1,
+                        row_at.ctypes.data, row_count.ctypes.data, values.ctypes.data, b - a,
+                        facet[a:].ctypes.data, region[a:].ctypes.data, tol.COVER_SLACK, tol.COVER_OFFSET,
+                        tol.COVERAGE, tol.STEP, _C_MAX_PIECES, verdict[a:].ctypes.data, lps[a:].ctypes.data)
         if code < 0:
             raise MemoryError("the kernel's cover_facets")
 
