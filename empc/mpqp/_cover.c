@@ -60,6 +60,9 @@ typedef struct {
     size_t nlocated, cap_located;
     /* point location: regions' neighbour lists (per row), a stamp per region */
     const int *row_at, *row_count, *values;
+    const double *region_centres;           /* a point inside each region (its Chebyshev centre) */
+    const double *normal;                   /* the facet's hyperplane normal't = g0 */
+    double g0;
     int regions, *mark, stamp;
     /* one LP's work */
     double *A, *b, *y, *x, *cuts;
@@ -237,6 +240,14 @@ static double violation(int n, const double *G, const double *g, const int *offs
     return worst;
 }
 
+/* Whether region r has a point beyond the facet's hyperplane: its centre. Only such a region is removed
+ * from a piece: convex and holding the piece (relaxed) and a point beyond, it covers the side beyond the
+ * piece near it, not only the piece (a region on R's side holding F would not). */
+static int is_beyond(const Ctx *c, int r)
+{
+    return dotk(c->n, c->normal, c->region_centres + (size_t)r * c->n) > c->g0;
+}
+
 static int removed(int r, int region, int nnb, const int *nb, const int *loc, int nloc)
 {
     if (r == region) return 1;
@@ -279,7 +290,7 @@ static int region_beyond(Ctx *c, const double *G, const double *g, const int *of
                             int r = c->values[e];
                             if (r < 0 || r >= c->regions || c->mark[r] == c->stamp) continue;
                             c->mark[r] = c->stamp;
-                            if (removed(r, region, nnb, nb, loc, nloc)) continue;
+                            if (removed(r, region, nnb, nb, loc, nloc) || !is_beyond(c, r)) continue;
                             double v = violation(n, G, g, offsets, r, t, margin);
                             if (v <= margin && (v < best_v || (v == best_v && r < best))) best = r, best_v = v;
                         }
@@ -287,7 +298,8 @@ static int region_beyond(Ctx *c, const double *G, const double *g, const int *of
             } else {
                 for (int r = 0; r < c->regions; r++) {
                     double v = violation(n, G, g, offsets, r, t, margin);
-                    if (v <= margin && v < best_v && !removed(r, region, nnb, nb, loc, nloc)) best = r, best_v = v;
+                    if (v <= margin && v < best_v && !removed(r, region, nnb, nb, loc, nloc) && is_beyond(c, r))
+                        best = r, best_v = v;
                 }
             }
             if (best >= 0) return best;
@@ -303,6 +315,7 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
 {
     const int n = c->n, k = c->k, k1 = k + 1;
     const double *normal = G + (size_t)f * n, g0 = g[f];
+    c->normal = normal, c->g0 = g0;
     /* Householder: H = I - 2 v v' / v'v, v = normal + sign(normal_p) e_p maps normal to -sign e_p; P its
      * columns but p */
     int p = 0;
@@ -364,7 +377,7 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
         int j, located = next >= nnb;
         if (!located) {
             j = nb[next];
-            if (j == region || j < 0 || j >= c->regions) {
+            if (j == region || j < 0 || j >= c->regions || !is_beyond(c, j)) {
                 piece.next++;
                 if (!push_piece(c, piece, here)) return -2;
                 continue;
@@ -483,11 +496,11 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
 /* Facets facet[t] (rows of G, g: n columns, unit norm) of regions region[t] (rows offsets[r] ..
  * offsets[r + 1] - 1, r < regions); row i's neighbours are values[row_at[i] .. row_at[i] + row_count[i] - 1]
  * (the enumerator's lists, tried first in their order, then point location from their regions' lists and
- * then all regions; steps beyond a piece: min(step, radius / 4) .. 1e-4 of it, and 0, as coverage.py's
+ * then all regions; only regions whose point in region_centres (regions x n) lies beyond the facet; steps beyond a piece: min(step, radius / 4) .. 1e-4 of it, and 0, as coverage.py's
  * _region_beyond). verdict[t] 0 covered, 1 left to the caller; lps[t] the LPs solved for it. Returns 0,
  * or -1 out of memory (verdicts from the failing facet on are 1). */
 int cover_facets(int n, const double *G, const double *g, const int *offsets, int regions, const int *row_at,
-                 const int *row_count, const int *values, int count, const int *facet, const int *region,
+                 const int *row_count, const int *values, const double *region_centres, int count, const int *facet, const int *region,
                  double slack, double offset_tol, double coverage, double step, int max_pieces,
                  unsigned char *verdict, int *lps)
 {
@@ -495,6 +508,7 @@ int cover_facets(int n, const double *G, const double *g, const int *offsets, in
     memset(&c, 0, sizeof c);
     c.n = n, c.k = n - 1;
     c.row_at = row_at, c.row_count = row_count, c.values = values, c.regions = regions;
+    c.region_centres = region_centres;
     int code = 0;
     for (int t = 0; t < count; t++) verdict[t] = 1, lps[t] = 0;
     if (n < 2 || n > MAX_N) return 0;

@@ -15,24 +15,32 @@ centre (point location, independent of the enumerator). A piece that none covers
 how far beyond the piece the QP stays feasible. Not at all: the piece bounds Theta_f. Otherwise the
 point found there is located: a new region covers it, or it is a hole (confirmed by the online QP).
 
-Two paths decide a facet, the same rule in both:
+Two paths decide a facet, by this rule:
 
-- the fast one, in C and in batch (``cover_facets`` in _cover.c), removes only the enumerator's
-  neighbours across F, in their order, from F intersected with the box. Every step it takes is proved
-  rather than taken from an LP's answer: a row of R' that does not cut a piece, and a part whose
-  inscribed ball is at most ``tol.COVERAGE``, are dropped only on a Farkas bound from LP multipliers
-  (or from a single row of the piece: the common facet whose one neighbour continues R's rows across
-  it needs no LP), computed in the hyperplane's coordinates (rounding ~1e-15). A facet it covers this
-  way is covered in the sense above; one it does not settle (a piece left beyond every listed
-  neighbour, an LP stopped or its multipliers proving nothing, no neighbour listed) goes to
-- the thorough one, in Python (the loop above, from the start, with Qhull vertices of R to drop the
-  rows of R' that all of F's vertices satisfy), which alone decides holes and boundary pieces.
+- the fast one, in C and in batch (``cover_facets`` in _cover.c), on F within the box [-1, 1]^n: the
+  enumerator's neighbours in their order, then regions located beyond a piece's centre (first among
+  the neighbours of the regions already removed, then all), only regions whose Chebyshev centre lies
+  beyond F (so that one holding a piece covers the side beyond it, not just the piece). Each step that drops something is proved,
+  not taken from an LP's answer: a row of R' is passed over (it does not cut the piece) only on a bound
+  from one row of the piece or of the box (the common facet, whose one neighbour continues R's rows
+  across it, needs no LP but the ball of F) or from the Farkas multipliers of an LP over the piece, and
+  a part is dropped only when the multipliers of its ball LP prove its inscribed ball at most
+  ``tol.COVERAGE`` (bounds computed in floating point in the hyperplane's orthonormal coordinates,
+  rounding ~1e-15 against ``tol.COVER_SLACK`` = 1e-8). A facet it empties is covered in the sense
+  above. What it does not settle goes to the thorough path: a piece beyond which no region is found
+  (on Theta_f's boundary, or a hole: only the QP tells), an LP that stops or whose multipliers prove
+  nothing, more than ``_C_MAX_PIECES`` pieces, a 1-parameter problem, no compiled kernel;
+- the thorough one, in Python: the loop above from the start (the certificate of before, LPs by
+  DAQP or HiGHS taken as they answer, Qhull vertices of R dropping the rows of R' that all of F's
+  vertices satisfy), which alone reports holes and 'undecided'.
 
 Facets on a hyperplane of Theta_f's H-representation (to ``SAME_CLOSE``) bound Theta_f and are not
-examined. ``thorough=True`` sends every other facet to the thorough path (the certificate of before,
-for comparison). Both paths cover the same facets with the same tolerances, so they certify the same
-partitions; a failure is always the thorough path's, at the first failing facet in (region, row) order,
-so its report does not depend on the path or on ``jobs``.
+examined. ``thorough=True`` sends every other facet to the thorough path (for comparison). A failure
+is reported by the thorough path, at the first failing facet in (region, row) order, so the report does
+not depend on ``jobs``. The fast path settles a facet only on proofs: never one a hole (wider than the
+tolerances below) borders, but possibly one the thorough path reports 'undecided' (past its pieces, or
+misled by an LP answer); on the partitions of tests/test_coverage.py and of benchmarks/coverage.py the
+two give the same reports.
 
 What is certified: every facet piece with an inscribed ball of radius > ``tol.COVERAGE`` is covered.
 So no hole of Theta_f is wider than about ``tol.COVER_OFFSET`` (scaled units).
@@ -198,14 +206,15 @@ def _fast(scaled: _Scaled, rows, owner, nb, pool, jobs):
     region = np.ascontiguousarray(owner[rows], dtype=np.intc)
     row_at, row_count = np.ascontiguousarray(nb.at, dtype=np.intc), np.ascontiguousarray(nb.count, dtype=np.intc)
     values = np.ascontiguousarray(nb.values, dtype=np.intc)
+    centres = np.ascontiguousarray((scaled.partition.regions.centers - scaled.c) / scaled.s)
     function = KERNEL.lib.cover_facets
     function.restype = ctypes.c_int
-    function.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 3 + \
+    function.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 4 + \
         [ctypes.c_int] + [ctypes.c_void_p] * 2 + [ctypes.c_double] * 4 + [ctypes.c_int] + [ctypes.c_void_p] * 2
 
     def run(a, b):
         code = function(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data, len(offsets) - 1,
-                        row_at.ctypes.data, row_count.ctypes.data, values.ctypes.data, b - a,
+                        row_at.ctypes.data, row_count.ctypes.data, values.ctypes.data, centres.ctypes.data, b - a,
                         facet[a:].ctypes.data, region[a:].ctypes.data, tol.COVER_SLACK, tol.COVER_OFFSET,
                         tol.COVERAGE, tol.STEP, _C_MAX_PIECES, verdict[a:].ctypes.data, lps[a:].ctypes.data)
         if code < 0:
