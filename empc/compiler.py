@@ -87,8 +87,9 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
             partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions,
                                    progress=clock.stage("enumeration"), jobs=jobs)
         with _budget(spec, "codegen.max_seconds"):
-            clock.stage("coverage certificate")
-            coverage = certify_coverage(partition)
+            covered = clock.stage("coverage certificate")
+            coverage = certify_coverage(partition, progress=lambda done, total: covered({"done": done, "total": total}),
+                                        jobs=jobs)
         with _budget(spec, "codegen.max_table_bytes"):
             tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
                               spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,

@@ -14,6 +14,9 @@ import time
 
 from empc.errors import BudgetError
 
+#: Seconds between two printed lines of a stage.
+_EVERY = 1.0
+
 
 class TimeLimitError(BudgetError):
     """The run went past its time limit; ``key`` names the setting."""
@@ -43,17 +46,23 @@ class Progress:
         self.current = None
 
     def stage(self, name: str):
-        """The callback of stage ``name``. Its first report (a second into the stage) names the stage on
-        stderr when echoing, so that a quick run prints nothing."""
+        """The callback of stage ``name``: ``report(info)`` with the stage's counts (``elapsed``, the
+        stage's time, is added when missing). When echoing, at most a line a second, the first a second
+        into the stage naming it, so that a quick run prints nothing."""
         self.current = name
         self.check()
+        started = time.perf_counter()
+        printed = [started]
         announced = []
 
         def report(info):
             self.check()
+            now = time.perf_counter()
+            info = info if "elapsed" in info else {**info, "elapsed": now - started}
             if callable(self.echo):
                 self.echo({**info, "stage": name})
-            elif self.echo:
+            elif self.echo and now - printed[0] >= _EVERY:
+                printed[0] = now
                 if not announced:
                     print(f"empc: {name} ...", file=sys.stderr, flush=True)
                     announced.append(name)
@@ -80,7 +89,7 @@ def describe(info: dict) -> str:
         parts.append(f"{value:,} {key}" if isinstance(value, int) else f"{key} {value}")
     if "done" in info and "total" in info and info["total"]:
         done, total = info["done"], info["total"]
-        parts.append(f"{done:,} of {total:,} placed")
+        parts.append(f"{done:,} of {total:,}")
         if 0 < done < total:
             left = info["elapsed"] * (total - done) / done
             parts.append(f"about {left:.0f} s left")

@@ -64,7 +64,8 @@ def run(capsys, *argv):
 def test_compile_verify_info(tmp_path, spec_file, capsys):
     out_dir = tmp_path / "out"
     status, out, err = run(capsys, "compile", spec_file, "-o", out_dir)
-    assert status == 0 and err == ""
+    # stderr holds at most the stages' progress lines (a line a second, so none on a quick machine)
+    assert status == 0 and all(line.startswith(("empc: ", "  ")) and "error" not in line for line in err.splitlines())
     assert out.startswith("small: ") and "regions" in out and str(out_dir / "small") in out
     folder = out_dir / "small"
     assert sorted(p.name for p in folder.iterdir()) == ["manifest.json", "small.c", "small.h", "small.py"]

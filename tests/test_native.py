@@ -15,9 +15,10 @@ from empc.native import LayoutError, Mirror, c_layouts, check_layouts
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADERS = {"lp.h": ROOT / "empc/mpqp/native/lp.h", "explore.h": ROOT / "empc/mpqp/native/explore.h",
+           "cover.h": ROOT / "empc/mpqp/native/cover.h",
            "tree.h": ROOT / "empc/tree/native/tree.h"}
 BOUND = {**mpqp_kernel.FUNCTIONS, **tree_kernel.FUNCTIONS}
-LIBRARIES = {"empc.mpqp._lp": ("lp.h", "explore.h"), "empc.tree._tree": ("tree.h",)}
+LIBRARIES = {"empc.mpqp._lp": ("lp.h", "explore.h", "cover.h"), "empc.tree._tree": ("tree.h",)}
 
 needs_kernel = pytest.mark.skipif(mpqp_kernel.KERNEL is None or tree_kernel.KERNEL is None,
                                   reason="empc was installed without its compiled parts (no C compiler)")

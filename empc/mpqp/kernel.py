@@ -37,6 +37,8 @@ _LP_FUNCTIONS = (
     Function("minimal_rows", _INT, _params("m:i, n:i, G:p, g:p, center:p, rows:p, implied:p, n_rows:i, start:i, "
                                            "bound:p, keep:p, in_box:i, redundancy:d, feasibility:d, lps:p")),
     Function("lp_max", _INT, _params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d")),
+    Function("simplex", _INT, _params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d, W:p, size:p, "
+                                      "QR:p")),
     Function("critical_region", _INT, _params("pb:p, key:p, k:i, out:p")),
     Function("region_work", _INT, _params("m:i, nv:i, n:i")),
     Function("facet_ball", _INT, _params("m:i, n:i, G:p, g:p, f:i, m2:i, E:p, e:p, cap:d, zero_row:d, "
@@ -46,6 +48,15 @@ _LP_FUNCTIONS = (
                                               "keep:p")),
     Function("balls", _INT, _params("count:i, n:i, span:p, G:p, h:p, mc:i, Gc:p, hc:p, x0:p, doubt:d, thin:d, "
                                     "centre:p, radius:p, decided:p")),
+)
+
+#: cover.h's functions (the coverage certificate's batch, empc/mpqp/coverage.py).
+_COVER_FUNCTIONS = (
+    Function("cover_facets", _INT, _params("n:i, G:p, g:p, offsets:p, regions:i, row_at:p, row_count:p, values:p, "
+                                           "region_centres:p, count:i, facet:p, region:p, slack:d, offset_tol:d, "
+                                           "coverage:d, step:d, max_pieces:i, verdict:p, lps:p")),
+    Function("regions_holding", _INT, _params("n:i, G:p, g:p, offsets:p, count:i, lo:p, hi:p, t:p, margin:d, "
+                                              "found:p, value:p")),
 )
 
 
@@ -390,9 +401,10 @@ MIRRORS = (Mirror("Problem", _Problem), Mirror("Region", _Region), Mirror("Pool"
            Mirror("Explorer", _ExplorerState, complete=False))
 
 #: Every function the Python binds, by header.
-FUNCTIONS = {"lp.h": _LP_FUNCTIONS, "explore.h": _EXPLORER_FUNCTIONS}
+FUNCTIONS = {"lp.h": _LP_FUNCTIONS, "explore.h": _EXPLORER_FUNCTIONS, "cover.h": _COVER_FUNCTIONS}
 
-_LIB = load(f"{__package__}._lp", _LP_FUNCTIONS + _EXPLORER_FUNCTIONS, MIRRORS, ("lp_layouts", "explore_layouts"))
+_LIB = load(f"{__package__}._lp", _LP_FUNCTIONS + _EXPLORER_FUNCTIONS + _COVER_FUNCTIONS, MIRRORS,
+            ("lp_layouts", "explore_layouts"))
 
 #: The compiled kernel, None where empc was installed without a C compiler.
 KERNEL = None if _LIB is None else Kernel(_LIB)
