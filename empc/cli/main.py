@@ -146,7 +146,17 @@ def _positive_int(text) -> int:
 
 
 def main(argv=None) -> int:
-    from empc.verify.check import C_FLAGS, FLOAT_TOLERANCE
+    """The ``empc`` command: its exit status (0, 1 a failed check, 2 an error, 130 interrupted)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:           # at any moment, also while the stages are imported
+        print("empc: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv) -> int:
+    from empc.verify.check import FLOAT_TOLERANCE
+    from empc.verify.generated import C_FLAGS
 
     parser = argparse.ArgumentParser(prog="empc", description="Explicit MPC compiler: from a controller "
                                      "spec (TOML) to a verified explicit control law.")
@@ -221,9 +231,6 @@ def main(argv=None) -> int:
     except EmpcError as exc:
         print(f"empc: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("empc: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:        # the reader of stdout went away (``| head``): stop without a traceback
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
