@@ -1,0 +1,78 @@
+"""The LPs that place a region on the sides of a hyperplane: max or min a't over the region's part in a
+node's cell (its rows and the path hyperplanes that cut it), all of a node's in one call of the compiled
+kernel (``native/locate.c``, the enumerator's ``lp_max`` from a point of the part). An LP the kernel
+leaves (a start point off a row, an LP that did not end optimal) goes to HiGHS; one HiGHS cannot solve
+either reports an infinite extent, so the region goes to that side (conservative)."""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+from scipy.optimize import linprog
+
+from ..mpqp.kernel import load_compiled
+
+_OPTIMAL = 0
+
+
+class _Kernel:
+    """``side_lps`` of ``native/locate.c``, through ctypes."""
+
+    def __init__(self, path):
+        lib = ctypes.CDLL(path)
+        pointer, integer = ctypes.c_void_p, ctypes.c_int
+        self._side_lps = lib.side_lps
+        self._side_lps.restype = integer
+        self._side_lps.argtypes = [integer, integer] + [pointer] * 8 + [integer] + [pointer] * 5
+
+    def side_lps(self, facets, a, sense, region, codes, ncut, x):
+        """(value, x, status) of the LPs (see ``side_lps`` in locate.c); x is overwritten."""
+        count, n = x.shape
+        a = np.ascontiguousarray(a, float)
+        sense = np.ascontiguousarray(sense, np.intc)
+        region = np.ascontiguousarray(region, np.int64)
+        codes = np.ascontiguousarray(codes, np.int64)
+        ncut = np.ascontiguousarray(ncut, np.intc)
+        value, status = np.empty(count), np.empty(count, np.intc)
+        width = codes.shape[1] if codes.ndim == 2 else 0
+        if self._side_lps(count, n, a.ctypes.data, sense.ctypes.data, region.ctypes.data,
+                          facets.offsets.ctypes.data, facets.G.ctypes.data, facets.h.ctypes.data,
+                          facets.A.ctypes.data, facets.b.ctypes.data, width, codes.ctypes.data,
+                          ncut.ctypes.data, x.ctypes.data, value.ctypes.data, status.ctypes.data) < 0:
+            raise MemoryError("side_lps: out of memory")
+        return value, x, status
+
+
+#: The compiled kernel, None where empc was installed without a C compiler (then HiGHS solves them all).
+KERNEL = load_compiled(f"{__package__}._locate", _Kernel)
+
+
+def extents(facets, a, sense, region, codes, ncut, x):
+    """Per LP k, max over region[k]'s part of sense[k] a't, given as a't (so the min for sense -1), and
+    the point where it is reached: (value, points). x (count, n, float, contiguous) holds a point of each
+    part and is overwritten. ``codes``, ``ncut``: the cuts of each part (rows of ``codes``, 2 j for
+    a_j't <= b_j and 2 j + 1 for a_j't >= b_j, the first ``ncut`` of each)."""
+    x = np.ascontiguousarray(x, float)
+    if not len(x):
+        return np.zeros(0), x
+    if KERNEL is not None:
+        value, x, status = KERNEL.side_lps(facets, a, sense, region, codes, ncut, x)
+        left = np.flatnonzero(status != _OPTIMAL)
+    else:
+        value, left = np.empty(len(x)), np.arange(len(x))
+    for k in left:
+        value[k], x[k] = _highs(facets, a, sense[k], region[k], codes[k, :ncut[k]], x[k])
+    return value, x
+
+
+def _highs(facets, a, sense, r, codes, x0):
+    """One LP of :func:`extents` by HiGHS: (value, point); (sense inf, x0) where it fails."""
+    lo, hi = facets.offsets[r], facets.offsets[r + 1]
+    sign = np.where(codes & 1, -1.0, 1.0)
+    G = np.vstack([facets.G[lo:hi], sign[:, None] * facets.A[codes >> 1]])
+    h = np.concatenate([facets.h[lo:hi], sign * facets.b[codes >> 1]])
+    result = linprog(-sense * a, A_ub=G, b_ub=h, bounds=[(None, None)] * len(a), method="highs")
+    if result.status != 0:
+        return sense * np.inf, x0
+    return float(a @ result.x), result.x

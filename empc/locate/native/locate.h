@@ -1,0 +1,19 @@
+/* The point-location build's compiled part (locate.c), loaded with ctypes by empc/locate/lp.py. */
+#ifndef EMPC_LOCATE_H
+#define EMPC_LOCATE_H
+
+#include <stdint.h>
+
+#define SIDE_OPTIMAL 0           /* value and point decided */
+#define SIDE_START 1             /* the start point is off a row by more than START_SLACK */
+#define SIDE_FAILED 2            /* the LP did not end optimal and feasible: the caller decides */
+
+/* max c'x s.t. A x <= b from a feasible x: the enumerator's LP (empc/mpqp/_lp.c, compiled in with it). */
+int lp_max(int m, int n, const double *A, const double *b, const double *c, double *x, double *y,
+           int max_iterations, double above);
+
+int side_lps(int count, int n, const double *a, const int *sense, const int64_t *region,
+             const int64_t *offsets, const double *G, const double *h, const double *A, const double *b,
+             int width, const int64_t *codes, const int *ncut, double *x, double *value, int *status);
+
+#endif

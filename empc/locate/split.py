@@ -1,0 +1,106 @@
+"""The split search of a node: which hyperplanes are tried, and in which order.
+
+Candidates are hyperplanes of the node's regions' interior facets not yet on the node's path: the
+``_BY_COUNT`` that are a facet of the most of the node's regions (long facets, which cut few regions),
+and those of the ``_PIVOTS`` regions whose points lie nearest the median of the node's region points
+(facets through the middle of the cell, which halve it), at most ``_CANDIDATES`` in all.
+
+Each is scored without an LP, from what is known or cheap (ParametricDAQP's criteria on estimated
+sides): a region with the hyperplane as a facet is on its own side only; one whose Chebyshev ball lies
+in the cell and crosses the hyperplane by more than ``tol.REDUNDANCY`` is on both; any other is put on
+the side of its point in the cell, an optimistic guess the node's LPs correct for the hyperplane chosen.
+The key, smallest first: the larger number of laws of the two sides (the depth below the node), their
+sum, the larger number of regions, the regions on both sides, the hyperplane id (determinism).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import tolerances as tol
+
+#: Hyperplanes ranked at one node at most (by the estimate; the best few are then placed exactly) ...
+_CANDIDATES = 256
+
+#: ... of which up to this many are facets of the _PIVOTS regions nearest the median of the node's
+#: points, the others a sample of its facets.
+_PIVOT_PLANES = 32
+_PIVOTS = 2
+
+
+def rows_of(facets, S):
+    """The rows of the regions S, concatenated, and the position in S of each row's region."""
+    first, last = facets.offsets[S], facets.offsets[S + 1]
+    counts = last - first
+    owner = np.repeat(np.arange(len(S)), counts)
+    rows = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(first, counts)
+    return rows, owner
+
+
+def candidates(facets, S, P, path):
+    """The hyperplane ids to score at a node of regions S with points P (sorted by id), path: the ids on
+    its path."""
+    rows, owner = rows_of(facets, S)
+    planes = facets.plane[rows]
+    usable = facets.interior[planes]
+    if path:
+        usable &= ~np.isin(planes, np.fromiter(path, np.intp, len(path)))
+    planes, owner = planes[usable], owner[usable]
+    if not len(planes):
+        return np.zeros(0, np.intp)
+    ids = np.unique(planes)
+    if len(ids) <= _CANDIDATES:
+        return ids
+    # a sample that depends on the ids only (the same in any process): the smallest hashes
+    sample = ids[np.argsort(_hash(ids), kind="stable")[:_CANDIDATES - _PIVOT_PLANES]]
+    median = np.median(P, axis=0)
+    pivots = np.lexsort((S, np.sum((P - median) ** 2, axis=1)))[:_PIVOTS]
+    near = np.unique(planes[np.isin(owner, pivots)])[:_PIVOT_PLANES]
+    return np.union1d(sample, near)
+
+
+def _hash(ids):
+    """A fixed pseudo-random order of hyperplane ids (Knuth's multiplicative hash)."""
+    return (ids.astype(np.uint64) * np.uint64(2654435761)) % np.uint64(1 << 32)
+
+
+def estimated_sides(facets, S, P, inball, J):
+    """(left, right), each (len(S), len(J)) bool: the sides of the regions S (points P, balls in the cell
+    where ``inball``) for each hyperplane of J, as the module docstring estimates them."""
+    rows, owner = rows_of(facets, S)
+    planes = facets.plane[rows]
+    at = np.minimum(np.searchsorted(J, planes), len(J) - 1)
+    facet = (J[at] == planes) & (facets.side[rows] != 0)
+    known_left = np.zeros((len(S), len(J)), bool)
+    known_right = np.zeros((len(S), len(J)), bool)
+    known_left[owner[facet], at[facet]] = facets.side[rows[facet]] > 0
+    known_right[owner[facet], at[facet]] = facets.side[rows[facet]] < 0
+    A, b = facets.A[J], facets.b[J]
+    d = P @ A.T - b
+    dc = facets.centres[S] @ A.T - b
+    cross = inball[:, None] & (np.abs(dc) < facets.radii[S][:, None] - tol.REDUNDANCY)
+    known = known_left | known_right
+    left = known_left | (~known & (cross | (d <= 0)))
+    right = known_right | (~known & (cross | (d > 0)))
+    return left, right
+
+
+def law_counts(law, n_laws, sides):
+    """The number of distinct laws among the regions of each column of ``sides`` ((regions, k) bool),
+    ``law`` the regions' labels 0 .. n_laws - 1."""
+    k = sides.shape[1]
+    rows, cols = np.nonzero(sides)
+    seen = np.zeros(k * n_laws, bool)
+    seen[cols * n_laws + law[rows]] = True
+    return seen.reshape(k, n_laws).sum(axis=1)
+
+
+def ranked(facets, S, P, inball, law, n_laws, J):
+    """The hyperplanes J in the order of their keys (module docstring), best first."""
+    left, right = estimated_sides(facets, S, P, inball, J)
+    laws_left, laws_right = law_counts(law, n_laws, left), law_counts(law, n_laws, right)
+    n_left, n_right = left.sum(axis=0), right.sum(axis=0)
+    both = (left & right).sum(axis=0)
+    order = np.lexsort((J, laws_left + laws_right, np.maximum(n_left, n_right), both,
+                        np.maximum(laws_left, laws_right)))
+    return J[order]
