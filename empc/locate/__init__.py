@@ -30,6 +30,10 @@ from .parallel import grow_parallel
 
 __all__ = ["build_locator"]
 
+#: Partitions of at most this many regions are built in this process whatever ``jobs`` says (starting
+#: the spawned workers costs about 3 s, more than such a build).
+_PARALLEL_REGIONS = 2000
+
 #: Bytes of one child index in the C tables (int32, or int_least32_t in large trees).
 _INDEX_BYTES = 4
 
@@ -129,7 +133,7 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
         root = -1
     else:
         facets = scaled_facets(regions, c, s)
-        if jobs == 1:
+        if jobs == 1 or len(regions) <= _PARALLEL_REGIONS:
             root = grow(facets, law, n_laws, nodes, [(root_cell(facets), None)], tick)
         else:
             root = grow_parallel(facets, law, n_laws, nodes, int(jobs), tick)

@@ -24,11 +24,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import tolerances as tol
-from .lp import extents
+from .lp import KERNEL, extents
 from .split import candidates, ranked, rows_of
 
-#: The best ranked candidates placed exactly at one node (the best of them taken), before the fallback.
-_ATTEMPTS = 8
+#: The best ranked candidates scored exactly at one node (compiled kernel) ...
+_SCORED = 32
+
+#: ... and placed, in the order of their keys, until one leaves each child fewer regions (then the
+#: fallback).
+_ATTEMPTS = 4
+
+#: The key of a split that leaves a child all of the node's regions (score_splits in locate.c).
+_NEVER = np.iinfo(np.int64).max
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,12 +78,12 @@ def _blend(p, x, a, target):
     return p + lam[:, None] * (x - p)
 
 
-def place(facets, cell, j):
-    """The children (left, right) of ``cell`` split by hyperplane j (module docstring)."""
+def place(facets, cell, j, rows, owner):
+    """The children (left, right) of ``cell`` split by hyperplane j (module docstring); rows and owner:
+    the cell's rows (:func:`.split.rows_of`)."""
     S, P = cell.S, cell.P
     a, b = facets.A[j], facets.b[j]
     margin = tol.REDUNDANCY
-    rows, owner = rows_of(facets, S)
     hit = (facets.plane[rows] == j) & (facets.side[rows] != 0)
     known_left = np.zeros(len(S), bool)
     known_right = np.zeros(len(S), bool)
@@ -141,20 +148,21 @@ def decide(facets, law, n_laws, cell):
     if len(cell) == 0 or np.all(labels == labels[0]):
         return -(int(labels[0]) + 1) if len(cell) else None, None, None, None
     m = len(cell)
-    J = candidates(facets, cell.S, cell.P, cell.path)
+    rows, owner = rows_of(facets, cell.S)
+    J = candidates(facets, cell.S, cell.P, cell.path, rows)
     if len(J):
         local = np.unique(labels, return_inverse=True)[1].reshape(-1)
         n_local = int(local.max()) + 1
-        order = ranked(facets, cell.S, cell.P, cell.inball, local, n_local, J)
-        best = None
-        for j in order[:_ATTEMPTS]:
-            left, right = place(facets, cell, j)
+        if KERNEL is None or len(J) > _SCORED:
+            J = ranked(facets, cell.S, cell.P, cell.inball, local, n_local, J, rows, owner)[:_SCORED]
+        if KERNEL is not None:
+            keys = KERNEL.score_splits(facets, cell, J, local, n_local, tol.REDUNDANCY)
+            order = np.lexsort((J, *keys.T[::-1]))
+            J = J[order[keys[order, 0] < _NEVER]]
+        for j in J[:_ATTEMPTS]:
+            left, right = place(facets, cell, j, rows, owner)
             if len(left) < m and len(right) < m:
-                key = _key(law, left, right, j)
-                if best is None or key < best[0]:
-                    best = (key, int(j), left, right)
-        if best is not None:
-            return None, best[1], best[2], best[3]
+                return None, int(j), left, right
     # fallback: the facets of the smallest region, each with some region beyond it
     r = int(np.lexsort((cell.S, facets.radii[cell.S]))[0])
     region = cell.S[r]
@@ -164,18 +172,10 @@ def decide(facets, law, n_laws, cell):
         j, side = int(facets.plane[row]), int(facets.side[row])
         if side == 0 or j in on_path:
             continue
-        left, right = place(facets, cell, j)
+        left, right = place(facets, cell, j, rows, owner)
         if len(right if side > 0 else left):
             return None, j, left, right
     return -(int(law[region]) + 1), None, None, None
-
-
-def _key(law, left, right, j):
-    """The exact key of a split (as :mod:`.split` estimates it): the larger number of laws of the
-    children, their sum, the larger number of regions, the regions on both sides, the hyperplane."""
-    laws = len(np.unique(law[left.S])), len(np.unique(law[right.S]))
-    both = len(left) + len(right) - len(np.union1d(left.S, right.S))
-    return max(laws), both, max(len(left), len(right)), sum(laws), j
 
 
 def default_leaf(law, cell, sibling):

@@ -38,7 +38,7 @@ class Facets:
     G, h : (rows, n), (rows,) region rows G t <= h, unit-norm, region r's at ``offsets[r]:offsets[r + 1]``
     offsets : (regions + 1,) int64
     A, b : (planes, n), (planes,) the distinct hyperplanes a't = b
-    plane : (rows,) intp, each row's hyperplane
+    plane : (rows,) int64, each row's hyperplane
     side : (rows,) int8, +1 when the row's region is on the left of its hyperplane, -1 on the right,
         0 when the row only approximates it (no facet knowledge)
     interior : (planes,) bool, the hyperplanes that are a facet with a neighbour across (candidates)
@@ -89,5 +89,5 @@ def scaled_facets(regions, c, s) -> Facets:
     owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
     slack = h - np.einsum("ij,ij->i", G, centres[owner])
     radii = np.minimum.reduceat(slack, offsets[:-1]) if len(slack) else np.zeros(0)
-    return Facets(G=G, h=h, offsets=offsets, A=np.ascontiguousarray(A), b=b, plane=plane.astype(np.intp),
+    return Facets(G=G, h=h, offsets=offsets, A=np.ascontiguousarray(A), b=b, plane=plane.astype(np.int64),
                   side=side, interior=interior, centres=np.ascontiguousarray(centres), radii=radii)

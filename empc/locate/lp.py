@@ -25,6 +25,30 @@ class _Kernel:
         self._side_lps = lib.side_lps
         self._side_lps.restype = integer
         self._side_lps.argtypes = [integer, integer] + [pointer] * 8 + [integer] + [pointer] * 5
+        self._score_splits = lib.score_splits
+        self._score_splits.restype = integer
+        self._score_splits.argtypes = [integer, integer] + [pointer] * 3 + [integer] + [pointer] * 3 + \
+            [integer] + [pointer] * 10 + [integer, ctypes.c_double, pointer]
+
+    def score_splits(self, facets, cell, J, law, n_laws, margin):
+        """(len(J), 4) int64 keys of ``score_splits`` in locate.c; ``law`` the cell's labels 0 .. n_laws - 1."""
+        n = facets.A.shape[1]
+        J = np.ascontiguousarray(J, np.int64)
+        S = np.ascontiguousarray(cell.S, np.int64)
+        P = np.ascontiguousarray(cell.P, float)
+        inball = np.ascontiguousarray(cell.inball, np.uint8)
+        codes = np.ascontiguousarray(cell.cuts, np.int64)
+        ncut = np.ascontiguousarray(cell.ncut, np.intc)
+        law = np.ascontiguousarray(law, np.int64)
+        keys = np.empty((len(J), 4), np.int64)
+        if self._score_splits(len(J), n, J.ctypes.data, facets.A.ctypes.data, facets.b.ctypes.data, len(S),
+                              S.ctypes.data, P.ctypes.data, inball.ctypes.data, codes.shape[1], codes.ctypes.data,
+                              ncut.ctypes.data, facets.offsets.ctypes.data, facets.G.ctypes.data,
+                              facets.h.ctypes.data, facets.plane.ctypes.data, facets.side.ctypes.data,
+                              facets.centres.ctypes.data, facets.radii.ctypes.data, law.ctypes.data, n_laws,
+                              margin, keys.ctypes.data) < 0:
+            raise MemoryError("score_splits: out of memory")
+        return keys
 
     def side_lps(self, facets, a, sense, region, codes, ncut, x):
         """(value, x, status) of the LPs (see ``side_lps`` in locate.c); x is overwritten."""

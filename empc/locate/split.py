@@ -37,25 +37,21 @@ def rows_of(facets, S):
     return rows, owner
 
 
-def candidates(facets, S, P, path):
-    """The hyperplane ids to score at a node of regions S with points P (sorted by id), path: the ids on
-    its path."""
-    rows, owner = rows_of(facets, S)
-    planes = facets.plane[rows]
-    usable = facets.interior[planes]
+def candidates(facets, S, P, path, rows):
+    """The hyperplane ids to score at a node of regions S with points P (sorted by id): path, the ids on
+    its path; rows, the regions' rows (:func:`rows_of`)."""
+    ids = np.unique(facets.plane[rows])
+    ids = ids[facets.interior[ids]]
     if path:
-        usable &= ~np.isin(planes, np.fromiter(path, np.intp, len(path)))
-    planes, owner = planes[usable], owner[usable]
-    if not len(planes):
-        return np.zeros(0, np.intp)
-    ids = np.unique(planes)
+        ids = np.setdiff1d(ids, np.fromiter(path, np.int64, len(path)), assume_unique=True)
     if len(ids) <= _CANDIDATES:
         return ids
     # a sample that depends on the ids only (the same in any process): the smallest hashes
     sample = ids[np.argsort(_hash(ids), kind="stable")[:_CANDIDATES - _PIVOT_PLANES]]
     median = np.median(P, axis=0)
-    pivots = np.lexsort((S, np.sum((P - median) ** 2, axis=1)))[:_PIVOTS]
-    near = np.unique(planes[np.isin(owner, pivots)])[:_PIVOT_PLANES]
+    pivots = S[np.lexsort((S, np.sum((P - median) ** 2, axis=1)))[:_PIVOTS]]
+    near = np.unique(np.concatenate([facets.plane[facets.offsets[r]:facets.offsets[r + 1]] for r in pivots]))
+    near = np.intersect1d(near, ids, assume_unique=True)[:_PIVOT_PLANES]
     return np.union1d(sample, near)
 
 
@@ -64,10 +60,10 @@ def _hash(ids):
     return (ids.astype(np.uint64) * np.uint64(2654435761)) % np.uint64(1 << 32)
 
 
-def estimated_sides(facets, S, P, inball, J):
+def estimated_sides(facets, S, P, inball, J, rows, owner):
     """(left, right), each (len(S), len(J)) bool: the sides of the regions S (points P, balls in the cell
-    where ``inball``) for each hyperplane of J, as the module docstring estimates them."""
-    rows, owner = rows_of(facets, S)
+    where ``inball``; rows and owner of :func:`rows_of`) for each hyperplane of J, as the module docstring
+    estimates them."""
     planes = facets.plane[rows]
     at = np.minimum(np.searchsorted(J, planes), len(J) - 1)
     facet = (J[at] == planes) & (facets.side[rows] != 0)
@@ -95,9 +91,9 @@ def law_counts(law, n_laws, sides):
     return seen.reshape(k, n_laws).sum(axis=1)
 
 
-def ranked(facets, S, P, inball, law, n_laws, J):
+def ranked(facets, S, P, inball, law, n_laws, J, rows, owner):
     """The hyperplanes J in the order of their keys (module docstring), best first."""
-    left, right = estimated_sides(facets, S, P, inball, J)
+    left, right = estimated_sides(facets, S, P, inball, J, rows, owner)
     laws_left, laws_right = law_counts(law, n_laws, left), law_counts(law, n_laws, right)
     n_left, n_right = left.sum(axis=0), right.sum(axis=0)
     both = (left & right).sum(axis=0)

@@ -16,4 +16,10 @@ int side_lps(int count, int n, const double *a, const int *sense, const int64_t 
              const int64_t *offsets, const double *G, const double *h, const double *A, const double *b,
              int width, const int64_t *codes, const int *ncut, double *x, double *value, int *status);
 
+int score_splits(int count, int n, const int64_t *J, const double *A, const double *b, int m,
+                 const int64_t *S, const double *P, const unsigned char *inball, int width, const int64_t *codes,
+                 const int *ncut, const int64_t *offsets, const double *G, const double *h,
+                 const int64_t *plane, const signed char *side, const double *centres, const double *radii,
+                 const int64_t *law, int n_laws, double margin, int64_t *keys);
+
 #endif
