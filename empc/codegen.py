@@ -44,6 +44,13 @@ FEASIBLE_MARGIN = tol.LOCATE
 
 _FLOAT_MAX = float(np.finfo(np.float32).max)
 
+#: Partitions of more regions than this get :func:`empc.locate.build_locator`'s tree, smaller ones
+#: :func:`empc.tree.build_tree`'s (which clips each node's regions: minutes beyond about 1,000 regions).
+LOCATOR_REGIONS = 1000
+
+#: The largest index C99's int is sure to hold (16 bits); trees with a larger one use wider types.
+_INT_MAX = 32767
+
 
 def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False, jobs=1) -> Path:  # noqa: A001 (the public name)
     """Compile a spec into ``out_dir/<name>/``: its explicit law, estimator and manifest.
@@ -88,6 +95,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
     from .formulation import build_mpqp
     from .mpqp import solve_mpqp
     from .mpqp.coverage import certify_coverage
+    from .locate import build_locator
     from .tree import build_tree
 
     targets, real = _check_targets(targets), _check_real(spec.codegen.real if real is None else real)
@@ -104,9 +112,14 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
             partition = solve_mpqp(problem, max_regions=spec.explicit.max_regions, progress=progress, jobs=jobs)
         coverage = certify_coverage(partition)
         with _budget(spec, "codegen.max_table_bytes"):
-            tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
-                              spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
-                              progress=progress, lattice_laws=spec.codegen.lattice_laws, jobs=jobs)
+            if len(partition) > LOCATOR_REGIONS and spec.codegen.lattice_laws is None:
+                tree = build_locator(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
+                                     spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
+                                     real_size=8 if real == "double" else 4, progress=progress, jobs=jobs)
+            else:
+                tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
+                                  spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
+                                  progress=progress, lattice_laws=spec.codegen.lattice_laws, jobs=jobs)
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
                        coverage=coverage_entry(coverage))
     return write_folder(files, out_dir, spec.name, force=force)
@@ -473,7 +486,19 @@ def _c_tables(tree, kf, real) -> dict:
         "kf_D": rows(kf.D),
         "kf_L": rows(kf.L),
         "table_bytes": str(tree.table_bytes(real_size=8 if real == "double" else 4)),
+        **_index_types(tree),
     }
+
+
+def _index_types(tree) -> dict:
+    """The C types of the child tables and of the node, leaf and row indices: int while every index
+    (times n_theta, as the code forms it) fits a 16-bit int, else int_least32_t and long."""
+    largest = max(tree.n_nodes, tree.n_laws * tree.nu, len(tree.feasible_e)) * tree.n_theta
+    if largest > 2**31 - 1:
+        raise ValueError(f"the tree's tables are too large to index in C ({largest} entries)")
+    wide = largest > _INT_MAX
+    return {"wide_index": wide, "child_type": "int_least32_t" if wide else "int",
+            "index_type": "long" if wide else "int"}
 
 
 def _manifest(spec, tree, real, spec_hash, files, targets, n_regions, coverage) -> bytes:
