@@ -1,0 +1,291 @@
+"""empc.locate: the facet tree of large partitions against the partition's own laws and the online QP,
+at random points, on and near facets, at vertices, outside Theta_f and at NaN; the same tree for any
+number of jobs; the compile path that uses it, with wide C index types."""
+
+import copy
+import json
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import empc
+import empc.codegen
+from empc.errors import BudgetError
+from empc.locate import build_locator
+from empc.locate.hyperplanes import scaled_facets
+from empc.mpqp.polytope import LPCounter, to_scaled, vertices
+from empc.mpqp.qp import solve_qp
+from empc.spec import spec_from_dict
+from empc.verify import verify_controller
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_tree import random_mpqp  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+POP_FILE = ROOT / "benchmarks" / "data" / "pop_mpqp1.json"
+LAW = 1e-9                  # agreement of two evaluations of one law, relative to max(1, |u|)
+ONLINE = 1e-6               # the online QP's u0 against the tree's (clarabel, polished)
+TREE_ARRAYS = ("node_a", "node_b", "node_left", "node_right", "law_F", "law_g", "region_law")
+
+
+def make_case(problem, Uz, Ut, u_min, u_max, **options):
+    partition = empc.solve_mpqp(problem)
+    tree = build_locator(partition, Uz, Ut, u_min, u_max, **options)
+    return SimpleNamespace(problem=problem, partition=partition, tree=tree, Uz=np.atleast_2d(Uz),
+                           Ut=np.atleast_2d(Ut), u_min=np.asarray(u_min, float), u_max=np.asarray(u_max, float))
+
+
+def cartpole_problem(control_horizon):
+    spec = empc.load_spec(ROOT / "examples" / "cartpole_2n.toml")
+    raw = copy.deepcopy(spec.raw)
+    raw["mpc"]["control_horizon"] = control_horizon
+    spec = spec_from_dict(raw, "cartpole_2n.toml")
+    return spec, empc.build_mpqp(spec)
+
+
+def pop_problem(index):
+    p = json.loads(POP_FILE.read_text())["problems"][index - 1]
+    return empc.MPQP(H=p["H"], f=p["f"], F=p["F"], A=p["A"], b=p["b"], B=p["B"], lb=p["lb"], ub=p["ub"])
+
+
+def degenerate_mpqp():
+    """A random mpQP with every constraint row written twice and one redundant copy scaled (LICQ fails
+    at every vertex of the active sets)."""
+    p = random_mpqp(4, 5, 3, 14)
+    A, b, B = np.vstack([p.A, p.A, 2 * p.A[:3]]), np.concatenate([p.b, p.b, 2 * p.b[:3]]), \
+        np.vstack([p.B, p.B, 2 * p.B[:3]])
+    return empc.MPQP(p.H, p.f, p.F, A, b, B, p.lb, p.ub)
+
+
+def build(name):
+    if name == "random-3d":
+        return make_case(random_mpqp(0, 5, 3, 16), np.eye(1, 5), np.zeros((1, 3)), [-0.5], [0.5])
+    if name == "random-2u":
+        return make_case(random_mpqp(3, 5, 3, 16), np.eye(2, 5), np.zeros((2, 3)), [-0.5] * 2, [0.5] * 2)
+    if name == "degenerate":
+        return make_case(degenerate_mpqp(), np.eye(1, 5), np.zeros((1, 3)), [-0.5], [0.5])
+    if name == "pop_041":           # 523 regions, 513 laws, unbounded inputs
+        p = pop_problem(41)
+        return make_case(p, np.eye(1, p.n_z), np.zeros((1, p.n_theta)), [-np.inf], [np.inf])
+    if name.startswith("cartpole"):  # degenerate: saturated laws shared by many regions
+        spec, p = cartpole_problem(int(name.split("-")[1]))
+        return make_case(p, p.u0_from_z, p.u0_from_theta, spec.mpc.input_min, spec.mpc.input_max)
+    if name == "random-2425":        # 2,425 regions in 3 parameters
+        return make_case(random_mpqp(0, 8, 3, 40), np.eye(1, 8), np.zeros((1, 3)), [-0.5], [0.5])
+    raise KeyError(name)
+
+
+@pytest.fixture(scope="module")
+def built():
+    cases = {}
+
+    def get(name):
+        if name not in cases:
+            cases[name] = build(name)
+        return cases[name]
+    return get
+
+
+CASES = ["random-3d", "random-2u", "degenerate", "pop_041", "cartpole-6",
+         pytest.param("random-2425", marks=pytest.mark.slow), pytest.param("cartpole-10", marks=pytest.mark.slow)]
+
+
+@pytest.fixture(params=CASES)
+def case(request, built):
+    return built(request.param)
+
+
+def region_u0(case, i, theta):
+    region = case.partition[i]
+    return case.Uz @ (region.K @ theta + region.k) + case.Ut @ theta
+
+
+def close(u, v, rel=LAW):
+    return np.all(np.abs(u - v) <= rel * np.maximum(1.0, np.abs(v)))
+
+
+def box_samples(problem, count, seed=1):
+    rng = np.random.default_rng(seed)
+    return problem.lb + (problem.ub - problem.lb) * rng.random((count, problem.n_theta))
+
+
+def containing(case, theta, margin=empc.tolerances.LOCATE):
+    """The regions that hold theta to ``margin``."""
+    return np.flatnonzero(case.partition.violations(theta) <= margin)
+
+
+def is_some_regions_law(case, theta):
+    """The tree's u0 at theta is the law of a region that holds theta (to tol.LOCATE)."""
+    u = case.tree.u0(theta)
+    return any(close(u, region_u0(case, i, theta), 1e-8) for i in containing(case, theta))
+
+
+def facet_points(case, count, offset, seed=3):
+    """Points on region facets: Chebyshev centres projected onto a random facet each, moved ``offset``
+    (scaled units) along its outward normal."""
+    problem = case.problem
+    c, s = (problem.ub + problem.lb) / 2, (problem.ub - problem.lb) / 2
+    rng = np.random.default_rng(seed)
+    points = []
+    for r in rng.choice(len(case.partition), min(count, len(case.partition)), replace=False):
+        region = case.partition[r]
+        G, h = to_scaled(region.E, region.e, c, s)
+        t = (region.center - c) / s
+        f = rng.integers(len(h))
+        t = t + (h[f] - G[f] @ t + offset) * G[f]
+        points.append(c + s * t)
+    return np.array(points)
+
+
+# -- point location -------------------------------------------------------------------------------------
+
+def test_random_points_get_the_located_regions_law(case):
+    inside = 0
+    for theta in box_samples(case.problem, 2000):
+        i = case.partition.locate(theta)
+        if i is None:
+            continue
+        inside += 1
+        assert is_some_regions_law(case, theta), theta
+    assert inside > 200
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e-7, -1e-7, 1e-10])
+def test_points_on_and_near_facets_get_a_containing_regions_law(case, offset):
+    for theta in facet_points(case, 300, offset):
+        if len(containing(case, theta)):
+            assert is_some_regions_law(case, theta), (theta, offset)
+
+
+def test_vertices_get_a_containing_regions_law(case):
+    problem = case.problem
+    c, s = (problem.ub + problem.lb) / 2, (problem.ub - problem.lb) / 2
+    rng = np.random.default_rng(5)
+    lp = LPCounter(warm=False)
+    checked = 0
+    for r in rng.choice(len(case.partition), min(20, len(case.partition)), replace=False):
+        region = case.partition[r]
+        G, h = to_scaled(region.E, region.e, c, s)
+        for t in vertices(lp, G, h, (region.center - c) / s)[:10]:
+            theta = c + s * t
+            if len(containing(case, theta)):
+                checked += 1
+                assert is_some_regions_law(case, theta), theta
+    assert checked > 0
+
+
+def test_online_qp_agrees(case):
+    problem = case.problem
+    Uz, Ut = case.Uz, case.Ut
+    checked = 0
+    for theta in box_samples(problem, 200, seed=7):
+        if case.partition.locate(theta) is None:
+            continue
+        z, status = solve_qp(problem, theta)
+        assert status == "optimal"
+        u_qp = np.clip(Uz @ z + Ut @ theta, case.u_min, case.u_max)
+        u, st = case.tree.evaluate(theta)
+        assert st == 0
+        assert np.all(np.abs(u - u_qp) <= ONLINE * np.maximum(1.0, np.abs(u_qp))), theta
+        checked += 1
+    assert checked > 20
+
+
+def test_outside_theta_f_is_status_1_within_bounds(case):
+    problem = case.problem
+    found = 0
+    for theta in box_samples(problem, 3000, seed=11):
+        if case.partition.in_feasible_set(theta):
+            continue
+        u, status = case.tree.evaluate(theta)
+        assert status == 1 and np.all(u >= case.u_min) and np.all(u <= case.u_max)
+        found += 1
+    beyond = problem.ub + 1.0              # outside the box too
+    u, status = case.tree.evaluate(beyond)
+    assert status == 1 and np.all(u >= case.u_min) and np.all(u <= case.u_max)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_theta_is_status_2(case, bad):
+    theta = (case.problem.lb + case.problem.ub) / 2
+    theta[0] = bad
+    u, status = case.tree.evaluate(theta)
+    assert status == 2 and np.array_equal(u, np.clip(np.zeros(case.tree.nu), case.u_min, case.u_max))
+
+
+def test_every_law_is_a_leaf_and_the_tree_has_no_lattice(case):
+    tree = case.tree
+    leaves = -(np.concatenate([tree.node_left, tree.node_right]) + 1)
+    leaves = leaves[leaves >= 0] if tree.n_nodes else np.array([-(tree.root + 1)])
+    assert set(leaves.tolist()) == set(range(tree.n_laws)) and tree.n_lattices == 0
+
+
+# -- structure and options ---------------------------------------------------------------------------
+
+def test_shared_facets_are_one_hyperplane(built):
+    case = built("pop_041")
+    problem = case.problem
+    facets = scaled_facets(case.partition.regions, (problem.ub + problem.lb) / 2, (problem.ub - problem.lb) / 2)
+    # every facet with a neighbour across is that neighbour's facet too, from the other side
+    regions = case.partition.regions
+    for r in range(0, len(regions), 17):
+        for row in range(regions.offsets[r], regions.offsets[r + 1]):
+            for q in regions.neighbours[row]:
+                rows = range(regions.offsets[q], regions.offsets[q + 1])
+                mine = facets.plane[row]
+                theirs = [k for k in rows if facets.plane[k] == mine]
+                assert theirs and facets.side[theirs[0]] == -facets.side[row] != 0
+
+
+def test_jobs_give_the_same_tree(built, monkeypatch):
+    case = built("pop_041")
+    monkeypatch.setattr(empc.locate, "_PARALLEL_REGIONS", 0)
+    monkeypatch.setattr(empc.locate.parallel, "_SMALLEST_TASK", 8)
+    tree = build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, jobs=2)
+    for name in TREE_ARRAYS:
+        assert getattr(tree, name).tobytes() == getattr(case.tree, name).tobytes(), name
+    assert tree.root == case.tree.root
+
+
+def test_budget_and_time_limit_stop_the_build(built):
+    case = built("pop_041")
+    size = case.tree.table_bytes()
+    with pytest.raises(BudgetError, match=rf"tree would need \d+ bytes > max_table_bytes = {size // 2}"):
+        build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, max_table_bytes=size // 2)
+    with pytest.raises(BudgetError, match="point location not finished within max_seconds = 0"):
+        build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, max_seconds=0)
+
+
+def test_one_law_is_a_leaf_without_nodes():
+    # an unconstrained QP: one region, one law
+    p = random_mpqp(1, 3, 2, 4)
+    problem = empc.MPQP(p.H, p.f, p.F, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2)), p.lb, p.ub)
+    case = make_case(problem, np.eye(1, 3), np.zeros((1, 2)), [-np.inf], [np.inf])
+    assert case.tree.n_nodes == 0 and case.tree.root == -1
+
+
+def test_progress_is_reported(built, monkeypatch):
+    case = built("pop_041")
+    calls = []
+    ticks = iter(np.arange(0.0, 1e6, 0.6))
+    monkeypatch.setattr(empc.locate.time, "perf_counter", lambda: next(ticks))
+    build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, progress=calls.append)
+    assert calls and {"nodes", "elapsed"} <= set(calls[-1])
+
+
+# -- compile ----------------------------------------------------------------------------------------
+
+def test_compile_with_the_locator_and_wide_indices_verifies(tmp_path, monkeypatch):
+    # cartpole_2n through build_locator, its C with the wide index types: builds warning-free with
+    # -Wall -Wextra -Werror -pedantic and agrees with the online QP
+    monkeypatch.setattr(empc.codegen, "LOCATOR_REGIONS", 0)
+    monkeypatch.setattr(empc.codegen, "_INT_MAX", 0)
+    spec = empc.load_spec(ROOT / "examples" / "cartpole_2n.toml")
+    folder = empc.compile(spec, tmp_path / "out")
+    text = (folder / "cartpole_2n.c").read_text()
+    assert "static const int_least32_t node_left[]" in text and "long cartpole_2n_locate" in text
+    report = verify_controller(folder, samples=300, steps=50)
+    assert report["passed"], report
