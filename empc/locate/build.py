@@ -10,7 +10,7 @@ and in any process (:mod:`.parallel`) and give the same tree.
 Placing a region on the sides of hyperplane j (:func:`place`), ``tol.REDUNDANCY`` the margin: a region with
 j as a facet is on its own side only; one whose ball lies in the cell and crosses j is on both; else
 its point tells one side and one LP the other (max or min of a_j't over its part; both LPs for a point
-on j). So a child's regions are all that meet its cell by more than the margin, and a cell whose
+on j), none for a side the region's bounding box does not reach. So a child's regions are all that meet its cell by more than the margin, and a cell whose
 regions share one law is that law's leaf. A hyperplane is taken only when each child has fewer regions
 than the node; the candidates of :mod:`.split` are tried in their order (``_ATTEMPTS`` of them), then the
 facets of the node's smallest region (tree.py's step 5): each such node puts one of its facets on the
@@ -27,8 +27,12 @@ from .. import tolerances as tol
 from .lp import KERNEL, extents
 from .split import candidates, ranked, rows_of
 
-#: The best ranked candidates scored exactly at one node (compiled kernel) ...
+#: The best ranked candidates scored exactly at one node (compiled kernel), at most ...
 _SCORED = 32
+
+#: ... and at most this many (region, candidate) pairs at a node of many regions (at least _ATTEMPTS
+#: candidates) ...
+_SCORED_PAIRS = 8192
 
 #: ... and placed, in the order of their keys, until one leaves each child fewer regions (then the
 #: fallback).
@@ -97,8 +101,11 @@ def place(facets, cell, j, rows, owner):
     rest = ~known & ~cross
     p_left, p_right = rest & (d < -margin), rest & (d > margin)
     p_on = rest & ~p_left & ~p_right
-    up = np.flatnonzero(p_left | p_on)           # max a't
-    down = np.flatnonzero(p_right | p_on)        # min a't
+    lo, hi = facets.lo[S] * a, facets.hi[S] * a      # the box bounds a't: no LP for a side it cannot reach
+    reach_right = np.maximum(lo, hi).sum(axis=1) - b > margin
+    reach_left = np.minimum(lo, hi).sum(axis=1) - b < -margin
+    up = np.flatnonzero((p_left | p_on) & reach_right)           # max a't
+    down = np.flatnonzero((p_right | p_on) & reach_left)         # min a't
     lps = np.concatenate([up, down])
     sense = np.concatenate([np.ones(len(up), np.intc), -np.ones(len(down), np.intc)])
     value, x = extents(facets, a, sense, S[lps], cell.cuts[lps], cell.ncut[lps], P[lps])
@@ -153,8 +160,9 @@ def decide(facets, law, n_laws, cell):
     if len(J):
         local = np.unique(labels, return_inverse=True)[1].reshape(-1)
         n_local = int(local.max()) + 1
-        if KERNEL is None or len(J) > _SCORED:
-            J = ranked(facets, cell.S, cell.P, cell.inball, local, n_local, J, rows, owner)[:_SCORED]
+        scored = min(_SCORED, max(_ATTEMPTS, _SCORED_PAIRS // m))
+        if KERNEL is None or len(J) > scored:
+            J = ranked(facets, cell.S, cell.P, cell.inball, local, n_local, J, rows, owner)[:scored]
         if KERNEL is not None:
             keys = KERNEL.score_splits(facets, cell, J, local, n_local, tol.REDUNDANCY)
             order = np.lexsort((J, *keys.T[::-1]))

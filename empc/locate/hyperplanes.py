@@ -15,12 +15,14 @@ Theta_f has every region on one side, so it separates nothing.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import tolerances as tol
 from ..mpqp.polytope import to_scaled
+from .lp import boxes
 
 #: Grid of the rounded coefficients that are hashed (unit normals, offsets in the scaled box).
 _GRID = 1e-9
@@ -44,6 +46,8 @@ class Facets:
     interior : (planes,) bool, the hyperplanes that are a facet with a neighbour across (candidates)
     centres, radii : (regions, n), (regions,) a ball in each region (its Chebyshev centre in t, the
         radius of the largest ball about it the rows allow)
+    lo, hi : (regions, n) the regions' bounding boxes (``lp.boxes``), which bound a't over a region
+        without an LP
     """
 
     G: np.ndarray
@@ -56,6 +60,8 @@ class Facets:
     interior: np.ndarray
     centres: np.ndarray
     radii: np.ndarray
+    lo: np.ndarray = None
+    hi: np.ndarray = None
 
     @property
     def n_planes(self) -> int:
@@ -89,5 +95,7 @@ def scaled_facets(regions, c, s) -> Facets:
     owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
     slack = h - np.einsum("ij,ij->i", G, centres[owner])
     radii = np.minimum.reduceat(slack, offsets[:-1]) if len(slack) else np.zeros(0)
-    return Facets(G=G, h=h, offsets=offsets, A=np.ascontiguousarray(A), b=b, plane=plane.astype(np.int64),
-                  side=side, interior=interior, centres=np.ascontiguousarray(centres), radii=radii)
+    facets = Facets(G=G, h=h, offsets=offsets, A=np.ascontiguousarray(A), b=b, plane=plane.astype(np.int64),
+                    side=side, interior=interior, centres=np.ascontiguousarray(centres), radii=radii)
+    lo, hi = boxes(facets)
+    return dataclasses.replace(facets, lo=np.ascontiguousarray(lo), hi=np.ascontiguousarray(hi))

@@ -28,7 +28,7 @@ class _Kernel:
         self._score_splits = lib.score_splits
         self._score_splits.restype = integer
         self._score_splits.argtypes = [integer, integer] + [pointer] * 3 + [integer] + [pointer] * 3 + \
-            [integer] + [pointer] * 10 + [integer, ctypes.c_double, pointer]
+            [integer] + [pointer] * 10 + [integer, pointer, pointer, ctypes.c_double, pointer]
 
     def score_splits(self, facets, cell, J, law, n_laws, margin):
         """(len(J), 4) int64 keys of ``score_splits`` in locate.c; ``law`` the cell's labels 0 .. n_laws - 1."""
@@ -46,7 +46,7 @@ class _Kernel:
                               ncut.ctypes.data, facets.offsets.ctypes.data, facets.G.ctypes.data,
                               facets.h.ctypes.data, facets.plane.ctypes.data, facets.side.ctypes.data,
                               facets.centres.ctypes.data, facets.radii.ctypes.data, law.ctypes.data, n_laws,
-                              margin, keys.ctypes.data) < 0:
+                              facets.lo.ctypes.data, facets.hi.ctypes.data, margin, keys.ctypes.data) < 0:
             raise MemoryError("score_splits: out of memory")
         return keys
 
@@ -100,3 +100,22 @@ def _highs(facets, a, sense, r, codes, x0):
     if result.status != 0:
         return sense * np.inf, x0
     return float(a @ result.x), result.x
+
+
+def boxes(facets):
+    """(lo, hi), each (regions, n): the regions' bounding boxes, 2 n LPs each in the compiled kernel from
+    the Chebyshev centres; without it the scaled box [-1, 1]^n (regions lie in it)."""
+    k, n = facets.centres.shape
+    if KERNEL is None or not k:
+        return -np.ones((k, n)), np.ones((k, n))
+    bounds = []
+    region = np.arange(k, dtype=np.int64)
+    codes, ncut = np.zeros((k, 0), np.int64), np.zeros(k, np.intc)
+    for sense in (-1, 1):
+        columns = []
+        for axis in range(n):
+            value, _ = extents(facets, np.eye(n)[axis], np.full(k, sense, np.intc), region, codes, ncut,
+                               facets.centres.copy())
+            columns.append(value)
+        bounds.append(np.clip(np.stack(columns, axis=1), -1.0, 1.0))
+    return bounds[0], bounds[1]

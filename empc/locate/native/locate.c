@@ -121,13 +121,14 @@ static int beyond(int m, int n, const double *M, const double *rhs, const double
  * the larger number of laws of the children, the regions on both sides, the larger number of regions,
  * the summed number of laws (law: the regions' labels 0 .. n_laws - 1, by position). A region with the hyperplane as a facet (plane, side of its rows) is on its
  * side; a ball in the cell that crosses it, on both; else its point's side, and the other by an LP
- * stopped once the part reaches beyond (an undecided LP counts as beyond: conservative). Returns 0,
+ * stopped once the part reaches beyond (an undecided LP counts as beyond: conservative), none for a side
+ * the region's bounding box (lo, hi: regions x n) does not reach. Returns 0,
  * or -1 out of memory. */
 int score_splits(int count, int n, const int64_t *J, const double *A, const double *b, int m,
                  const int64_t *S, const double *P, const unsigned char *inball, int width, const int64_t *codes,
                  const int *ncut, const int64_t *offsets, const double *G, const double *h,
                  const int64_t *plane, const signed char *side, const double *centres, const double *radii,
-                 const int64_t *law, int n_laws, double margin, int64_t *keys)
+                 const int64_t *law, int n_laws, const double *lo, const double *hi, double margin, int64_t *keys)
 {
     int most = 0;
     for (int i = 0; i < m; i++) {
@@ -163,10 +164,17 @@ int score_splits(int count, int n, const int64_t *J, const double *A, const doub
                 if (inball[i] && fabs(dc) < radii[r] - margin) {
                     left = right = 1;
                 } else {
-                    const int rows = part_rows(n, r, offsets, G, h, A, b, codes + (size_t)i * width, ncut[i], M, rhs);
+                    /* the region's box bounds a't: no LP for a side it cannot reach */
+                    double top = -bj, bottom = -bj;
+                    for (int l = 0; l < n; l++) {
+                        const double u = a[l] * lo[(size_t)r * n + l], v = a[l] * hi[(size_t)r * n + l];
+                        top += u > v ? u : v, bottom += u < v ? u : v;
+                    }
                     left = d < -margin, right = d > margin;
-                    if (!right) right = beyond(rows, n, M, rhs, a, bj, 1, margin, p, x, y, c) != 0;
-                    if (!left) left = beyond(rows, n, M, rhs, a, bj, -1, margin, p, x, y, c) != 0;
+                    const int rows = (!right && top > margin) || (!left && bottom < -margin)
+                        ? part_rows(n, r, offsets, G, h, A, b, codes + (size_t)i * width, ncut[i], M, rhs) : 0;
+                    if (!right && top > margin) right = beyond(rows, n, M, rhs, a, bj, 1, margin, p, x, y, c) != 0;
+                    if (!left && bottom < -margin) left = beyond(rows, n, M, rhs, a, bj, -1, margin, p, x, y, c) != 0;
                     if (!left && !right) left = 1;
                 }
             }

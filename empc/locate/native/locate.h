@@ -20,6 +20,7 @@ int score_splits(int count, int n, const int64_t *J, const double *A, const doub
                  const int64_t *S, const double *P, const unsigned char *inball, int width, const int64_t *codes,
                  const int *ncut, const int64_t *offsets, const double *G, const double *h,
                  const int64_t *plane, const signed char *side, const double *centres, const double *radii,
-                 const int64_t *law, int n_laws, double margin, int64_t *keys);
+                 const int64_t *law, int n_laws, const double *lo, const double *hi, double margin,
+                 int64_t *keys);
 
 #endif
