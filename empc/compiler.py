@@ -21,6 +21,10 @@ from empc.codegen.render import TARGETS, check_real, check_targets, render
 from empc.errors import BudgetError, EmpcError, InfeasibleError
 from empc.progress import Progress
 
+#: Partitions of more regions than this get :func:`empc.locate.build_locator`'s tree, smaller ones
+#: :func:`empc.tree.build_tree`'s (which clips each node's regions: minutes beyond about 1,000 regions).
+LOCATOR_REGIONS = 1000
+
 
 def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False, jobs=1,
             max_seconds=None) -> Path:  # noqa: A001 (the public name)
@@ -66,6 +70,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         When the output folder cannot be written or is not ours to replace.
     """
     from empc.formulation import build_mpqp
+    from empc.locate import build_locator
     from empc.mpqp import solve_mpqp
     from empc.mpqp.coverage import certify_coverage
     from empc.plant.estimator import kalman_filter
@@ -91,9 +96,15 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
             coverage = certify_coverage(partition, progress=lambda done, total: covered({"done": done, "total": total}),
                                         jobs=jobs)
         with _budget(spec, "codegen.max_table_bytes"):
-            tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
-                              spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
-                              progress=clock.stage("tree"), lattice_laws=spec.codegen.lattice_laws, jobs=jobs)
+            if len(partition) > LOCATOR_REGIONS and spec.codegen.lattice_laws is None:
+                tree = build_locator(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
+                                     spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
+                                     real_size=8 if real == "double" else 4, progress=clock.stage("point location"),
+                                     jobs=jobs)
+            else:
+                tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
+                                  spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
+                                  progress=clock.stage("tree"), lattice_laws=spec.codegen.lattice_laws, jobs=jobs)
         clock.stage("code generation")
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
                        coverage=coverage_entry(coverage))

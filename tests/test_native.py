@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+import empc.locate.lp as locate_lp
 import empc.mpqp.kernel as mpqp_kernel
 import empc.tree.kernel as tree_kernel
 from empc.native import LayoutError, Mirror, c_layouts, check_layouts
@@ -16,9 +17,10 @@ from empc.native import LayoutError, Mirror, c_layouts, check_layouts
 ROOT = Path(__file__).resolve().parent.parent
 HEADERS = {"lp.h": ROOT / "empc/mpqp/native/lp.h", "explore.h": ROOT / "empc/mpqp/native/explore.h",
            "cover.h": ROOT / "empc/mpqp/native/cover.h",
-           "tree.h": ROOT / "empc/tree/native/tree.h"}
-BOUND = {**mpqp_kernel.FUNCTIONS, **tree_kernel.FUNCTIONS}
-LIBRARIES = {"empc.mpqp._lp": ("lp.h", "explore.h", "cover.h"), "empc.tree._tree": ("tree.h",)}
+           "tree.h": ROOT / "empc/tree/native/tree.h", "locate.h": ROOT / "empc/locate/native/locate.h"}
+BOUND = {**mpqp_kernel.FUNCTIONS, **tree_kernel.FUNCTIONS, **locate_lp.FUNCTIONS}
+LIBRARIES = {"empc.mpqp._lp": ("lp.h", "explore.h", "cover.h"), "empc.tree._tree": ("tree.h",),
+             "empc.locate._locate": ("locate.h", "lp.h")}
 
 needs_kernel = pytest.mark.skipif(mpqp_kernel.KERNEL is None or tree_kernel.KERNEL is None,
                                   reason="empc was installed without its compiled parts (no C compiler)")
@@ -81,7 +83,7 @@ def test_every_exported_function_is_declared_in_a_header(module):
     declared = set()
     for header in LIBRARIES[module]:
         declared |= set(declarations(HEADERS[header]))
-    declared |= {"max_n"} if module == "empc.mpqp._lp" else set()
+    declared |= {"max_n"} if "lp.h" in LIBRARIES[module] else set()
     assert exported == declared
 
 

@@ -314,7 +314,19 @@ def _c_tables(tree, kf, real) -> dict:
         "kf_D": rows(kf.D),
         "kf_L": rows(kf.L),
         "table_bytes": str(tree.table_bytes(real_size=8 if real == "double" else 4)),
+        **_index_types(tree),
     }
+
+
+def _index_types(tree) -> dict:
+    """The C types of the child tables and of the node, leaf and row indices: int while every index
+    (times n_theta, as the code forms it) fits a 16-bit int, else int_least32_t and long."""
+    largest = max(tree.n_nodes, tree.n_laws * tree.nu, len(tree.feasible_e)) * tree.n_theta
+    if largest > 2**31 - 1:
+        raise ValueError(f"the tree's tables are too large to index in C ({largest} entries)")
+    wide = largest > _INT_GUARANTEED
+    return {"wide_index": wide, "child_type": "int_least32_t" if wide else "int",
+            "index_type": "long" if wide else "int"}
 
 
 # --------------------------------------------------------------------------------------------------
