@@ -541,3 +541,37 @@ def test_unique_rows_is_numpys():
     assert len(unique) > 40
     assert np.array_equal(solver._unique_rows(X).view(np.uint64), unique.view(np.uint64))
     assert np.array_equal(solver._unique_rows(X[:1]), X[:1])
+
+
+@pytest.mark.parametrize("index, regions", [(5, 2375), (69, 703)], ids=["pop_mpqp1_006", "pop_mpqp1_070"])
+def test_facet_pieces_beyond_thin_gaps_are_resolved(index, regions):
+    """Facets covered point-wise where a piece comes back whole: the region the QP names just beyond
+    touches the facet only in a lower-dimensional set, past a gap thinner than the tolerances (a
+    region of Chebyshev radius below MIN_RADIUS, rejected, or a thin one the QP's active set does not
+    name). Covered as the coverage certificate covers (regions relaxed by COVER_SLACK), during the
+    exploration and then against the finished partition: no piece unresolved (11 and 6 before), the
+    same regions, and the certificate passes."""
+    from empc.mpqp.coverage import certify_coverage
+    partition = solve_mpqp(pop_problem(index))
+    assert len(partition) == regions and partition.stats["fallback_facets"] > 0
+    assert partition.stats["unresolved_pieces"] == 0
+    assert_matches_online(partition, samples=500)
+    if index == 69:
+        assert certify_coverage(partition)["coverage"] == "certified"
+
+
+@pytest.mark.slow
+def test_cartpole_long_control_horizon_has_no_unresolved_pieces():
+    """examples/cartpole_2n.toml at control_horizon = 16 (20,761 regions): two facets of slivers of
+    radius 5e-9 whose neighbour across (one more input saturated) has radius 8e-10 and is rejected;
+    the region beyond has 14 facets within 3e-3 rad of the facet's hyperplane, touching it in a point.
+    2 pieces were unresolved; none now, and the partition matches the online QP."""
+    import tomllib
+
+    from empc import build_mpqp
+    from empc.spec import spec_from_dict
+    data = tomllib.loads((Path(__file__).resolve().parent.parent / "examples" / "cartpole_2n.toml").read_text())
+    data["mpc"]["control_horizon"] = 16
+    partition = solve_mpqp(build_mpqp(spec_from_dict(data)), max_regions=200_000, jobs=2)
+    assert len(partition) == 20761 and partition.stats["unresolved_pieces"] == 0
+    assert_matches_online(partition, samples=500)

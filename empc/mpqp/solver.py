@@ -52,6 +52,7 @@ _min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 DUAL, PRIMAL, BOX = 0, 1, 2
 WINNER_MARGIN = 1e-6    # the ratio test's winner at a point: by this, with the other facets this far
 _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest is reported unresolved
+_NEAR = 1e-3            # _settle_deferred: regions within this of a reference point are searched near it
 COMPILED_EXPLORATION = True     # the exploration in C where the kernel is built (False: the Python loop)
 
 
@@ -100,6 +101,7 @@ class _Enumerator:
         self.qp_count = 0
         self.fallbacks = 0
         self.unresolved = 0
+        self.deferred = []          # facet pieces cover_facet left: (piece, normal, offset, x0, N)
         self._least_distance_form(problem)
         self.kernel = RegionKernel(polytope.KERNEL, self.M, self.dD, self.usable, self.L, self.Hinv_F,
                                    self.Hinv_f) if _kernel_fits(problem) else None
@@ -499,13 +501,22 @@ class _Enumerator:
         The pieces live in the facet's hyperplane, on its coordinates w (x = x0 + N w), and a piece
         minus a region is split only along the region's facets within it (:func:`piece_minus`):
         splitting along all its rows made mostly empty parts, each an LP, where a facet has tens of
-        neighbours (most of the time of pop_mpqp1_007 and _061, 10^3-10^4 LPs per facet)."""
+        neighbours (most of the time of pop_mpqp1_007 and _061, 10^3-10^4 LPs per facet).
+
+        A piece that comes back whole (its Chebyshev centre seen before on this facet) lies in front of
+        a gap thinner than the tolerances: a region beyond it thinner than tol.MIN_RADIUS, rejected as
+        lower-dimensional, or a thin one that the QP just beyond does not name (its active set is
+        decided to tolerances coarser than the gap), so that the region found beyond touches the piece
+        only along a lower-dimensional set. Such a piece is covered as the coverage certificate covers
+        one (:meth:`_cover_remainder`); what even that leaves, and a piece given up (no region found
+        beyond, or too many pieces), is checked once more against the finished partition
+        (:meth:`_settle_deferred`), and only what fails there is unresolved."""
         normal, offset = cand.G[f], cand.g[f]
         x0, N = polytope.hyperplane_basis(normal, offset)
         others = np.arange(len(cand.g)) != f
         facet = _on_plane(cand.G[others], cand.g[others], x0, N)
         pieces = [] if facet is None else [facet]
-        found, seen = [], set()
+        found, seen, beyond = [], set(), []
         self.fallbacks += 1
         while pieces:
             A, b = piece = pieces.pop()
@@ -514,8 +525,12 @@ class _Enumerator:
                 continue
             center = x0 + N @ w
             spot = tuple(np.round(center / tol.MIN_RADIUS).astype(np.int64))
-            if spot in seen or len(seen) > _MAX_PIECES:    # no progress on this piece: give it up, say so
-                self.unresolved += 1
+            if len(seen) > _MAX_PIECES:                     # too many pieces: the rest for later
+                self.deferred.append((piece, normal, offset, x0, N))
+                continue
+            if spot in seen:                                # no progress on this piece
+                left = self._cover_remainder(self.lp, piece, beyond, normal, offset, x0, N)
+                self.deferred.extend((part, normal, offset, x0, N) for part in left)
                 continue
             seen.add(spot)
             depth = self._feasible_depth(center, normal)
@@ -525,15 +540,78 @@ class _Enumerator:
                 return tuple(found)
             nb = self._step_across(center, normal, offset, depth, radius)
             if nb is None:
-                self.unresolved += 1
+                self.deferred.append((piece, normal, offset, x0, N))
                 continue
             idx = self.add(nb)
             if idx not in found:
                 found.append(idx)
+                beyond.append(nb)
             away = ~same_hyperplane(nb.G, nb.g, -normal, -offset)    # nb's facet on the plane is not one
             on = _on_plane(nb.G[away], nb.g[away], x0, N)
             pieces.extend([piece] if on is None else piece_minus(self.lp, A, b, *on))
         return tuple(found)
+
+    @staticmethod
+    def _cover_remainder(lp, piece, beyond, normal, offset, x0, N):
+        """The parts of a facet piece that the exact cover left whole outside the regions found beyond
+        the facet, removed as the coverage certificate removes them (coverage._minus): relaxed by
+        tol.COVER_SLACK, their facets within tol.COVER_OFFSET of the facet's hyperplane not cutting
+        (:func:`_relaxed_minus`)."""
+        return _minus_relaxed(lp, [piece], [(nb.G, nb.g) for nb in beyond], normal, offset, x0, N)
+
+    def _settle_deferred(self, G, g, bounds):
+        """The facet pieces that :meth:`cover_facet` left (``self.deferred``), checked against the
+        finished partition (all regions' rows G t <= g, region r's bounds[r]:bounds[r + 1]) as the
+        coverage certificate checks a piece: from its Chebyshev centre p, every region that holds a
+        point p + h normal (h = 1e-9, 1e-8, 1e-7) to tol.COVER_SLACK, and is not on the facet's side
+        (no facet on its hyperplane with its orientation), is removed relaxed (:func:`_relaxed_minus`);
+        where none removes anything, an LP says whether the QP is infeasible beyond (the piece bounds
+        Theta_f). Counts in ``self.unresolved`` the pieces that none covers and whose centre comes
+        back (no progress). The regions near p are looked for among those within _NEAR of a reference
+        point, found with one product over all rows and kept while p stays within _NEAR - 2e-7 of it
+        (rows have unit norm: a region farther than that from the reference is farther than 2e-7 from
+        p): the deferred pieces of a facet lie close together (pop_mpqp1_088: 1,211 pieces, 62,318
+        regions)."""
+        if not self.deferred:
+            return
+        starts, nonempty = bounds[:-1], bounds[1:] > bounds[:-1]
+        steps = np.array([1e-9, 1e-8, 1e-7])
+        near = None                         # (reference point, regions near it, their rows, their starts)
+        for piece, normal, offset, x0, N in self.deferred:
+            pieces, seen = [piece], set()
+            while pieces:
+                A, b = pieces.pop()
+                w, radius = chebyshev(self.lp, A, b, threshold=tol.COVERAGE)
+                if w is None or radius < tol.COVERAGE:
+                    continue
+                center = x0 + N @ w
+                spot = tuple(np.round(center / tol.MIN_RADIUS).astype(np.int64))
+                if spot in seen or len(seen) > _MAX_PIECES:
+                    self.unresolved += 1
+                    continue
+                seen.add(spot)
+                if near is None or np.linalg.norm(center - near[0]) > _NEAR - 2e-7:
+                    regions = np.flatnonzero((np.maximum.reduceat(G @ center - g, starts) <= _NEAR) & nonempty)
+                    rows = np.concatenate([np.arange(bounds[r], bounds[r + 1]) for r in regions] + [[]]).astype(np.intp)
+                    near = center, regions, rows, np.cumsum([0] + [bounds[r + 1] - bounds[r] for r in regions[:-1]])
+                _, regions, rows, local = near
+                if not len(regions):
+                    holds = np.zeros(0, dtype=bool)
+                else:
+                    points = center + steps[:, None] * normal
+                    holds = np.min(np.maximum.reduceat(G[rows] @ points.T - g[rows, None], local, axis=0),
+                                   axis=1) <= tol.COVER_SLACK
+                beyond = [(G[bounds[r]:bounds[r + 1]], g[bounds[r]:bounds[r + 1]]) for r in regions[holds].tolist()]
+                beyond = [(Gr, gr) for Gr, gr in beyond         # not those on the facet's side
+                          if not np.any(same_hyperplane(Gr, gr, normal, offset, tol.COVER_OFFSET))]
+                parts = _minus_relaxed(self.lp, [(A, b)], beyond, normal, offset, x0, N)
+                if len(parts) == 1 and parts[0][0] is A:    # nothing removed: bounds Theta_f, or not covered
+                    if self._feasible_depth(center, normal) <= tol.DEPTH:
+                        self.boundary_at_points.append(np.append(normal, offset))
+                    else:
+                        self.unresolved += 1
+                    continue
+                pieces.extend(parts)
 
     def _feasible_depth(self, center, normal, cap=1e-3):
         """How far beyond ``center`` along ``normal`` (up to cap) the QP stays feasible (LP), or a lower
@@ -554,18 +632,18 @@ class _Enumerator:
             x = self.lp.solve(c, A_ub, b_ub, upper=cap, exact=True)
         return 0.0 if x is None else float(x[-1])
 
-    def _step_across(self, center, normal, offset, depth, radius):
+    def _step_across(self, center, normal, offset, depth, radius, touch=tol.ACTIVE):
         """A region just beyond the piece (Chebyshev ball center, radius, in the facet hyperplane)
         that contains a point p of it: the QP's active set at p + step * normal, for p the centre or,
         if a ridge of the neighbours passes close to it, random points of the ball; the step shrinks
-        until the region found touches p. (Under LICQ failure it may also overlap the region left,
-        with the same law there.)"""
+        until the region found touches p (to ``touch``). (Under LICQ failure it may also overlap the
+        region left, with the same law there.)"""
         bases = [center] + [center + 0.5 * radius * self._tangent(normal) for _ in range(4)]
         for p in bases:
             step = min(tol.STEP, 0.5 * depth)
             while step >= tol.MIN_STEP:
                 nb = self.region_at(p + step * normal)
-                if nb is not None and np.max(nb.G @ p - nb.g) <= tol.ACTIVE:
+                if nb is not None and np.max(nb.G @ p - nb.g) <= touch:
                     return nb
                 step *= 0.1
         return None
@@ -597,6 +675,7 @@ class _Enumerator:
     def partition(self, elapsed) -> Partition:
         p, c, s = self.problem, self.c, self.s
         G, g, bounds, Kz, kz, centers, radii, actives, neighbours = self.stacked()
+        self._settle_deferred(G, g, bounds)
         E, e = _to_theta(G, g, c, s, overwrite=True)          # all regions' rows at once
         K = np.divide(Kz, s, out=Kz)                          # z = Kz t + kz,  t = (theta - c) / s
         regions = Regions(E, e, bounds, K, kz - np.einsum("rij,j->ri", K, c), c + s * centers, radii, actives,
@@ -740,6 +819,33 @@ def piece_minus(lp: LPCounter, A, b, C, c):
     cuts = [reps[k] - len(b) for k in facets.tolist() if ours[k]]
     return [(np.vstack([A, C[cuts[:i]], -C[q:q + 1]]), np.concatenate([b, c[cuts[:i]], -c[q:q + 1]]))
             for i, q in enumerate(cuts)]
+
+
+def _minus_relaxed(lp: LPCounter, pieces, regions, normal, offset, x0, N):
+    """The parts of facet pieces (on the hyperplane normal't = offset, x = x0 + N w) outside regions
+    (G, g), each removed relaxed (:func:`_relaxed_minus`) from the parts the ones before left; parts
+    without a ball of radius tol.COVERAGE are dropped after each (they are not examined, as by the
+    coverage certificate), or the parts multiply (pop_mpqp1_007: 21,369 pieces from 570)."""
+    for G, g in regions:
+        cut = []
+        for piece in pieces:
+            parts = _relaxed_minus(lp, *piece, G, g, normal, offset, x0, N)
+            if len(parts) == 1 and parts[0][0] is piece[0]:
+                cut.append(piece)                   # untouched: its ball was checked before
+                continue
+            cut.extend(part for part in parts if chebyshev(lp, *part, threshold=tol.COVERAGE)[1] >= tol.COVERAGE)
+        pieces = cut
+    return pieces
+
+
+def _relaxed_minus(lp: LPCounter, A, b, G, g, normal, offset, x0, N):
+    """The parts of the piece {A w <= b} (on the hyperplane normal't = offset, x = x0 + N w) outside
+    the region {G t <= g} relaxed by tol.COVER_SLACK, as the coverage certificate removes a region from
+    a piece (coverage._minus): the region's facets within tol.COVER_OFFSET of the hyperplane (facing the
+    piece) do not cut. :func:`piece_minus` makes the parts."""
+    away = ~same_hyperplane(G, g, -normal, -offset, tol.COVER_OFFSET)
+    on = _on_plane(G[away], g[away] + tol.COVER_SLACK, x0, N)
+    return [(A, b)] if on is None else piece_minus(lp, A, b, *on)
 
 
 def _tags(start, kind, index, rows):
