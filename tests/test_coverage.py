@@ -204,3 +204,14 @@ def test_cartpole_nu_10_fast_and_thorough_agree(cartpole_nu):
         == "certified"
     holed = without(partition, 800)
     same_report(certify_coverage(holed), certify_coverage(holed, thorough=True))
+
+
+def test_without_the_kernel_the_thorough_path_decides(partitions, monkeypatch):
+    """No compiled kernel (empc installed without a C compiler): every facet by the Python, same reports."""
+    from empc.mpqp import coverage
+    partition = solved(partitions, "random 4/10/3")
+    holed = without(partition, len(partition.regions) // 2)
+    with_kernel = certify_coverage(partition), certify_coverage(holed)
+    monkeypatch.setattr(coverage, "KERNEL", None)
+    same_report(certify_coverage(partition), with_kernel[0])
+    same_report(certify_coverage(holed), with_kernel[1])

@@ -39,8 +39,10 @@ examined. ``thorough=True`` sends every other facet to the thorough path (for co
 is reported by the thorough path, at the first failing facet in (region, row) order, so the report does
 not depend on ``jobs``. The fast path settles a facet only on proofs: never one a hole (wider than the
 tolerances below) borders, but possibly one the thorough path reports 'undecided' (past its pieces, or
-misled by an LP answer); on the partitions of tests/test_coverage.py and of benchmarks/coverage.py the
-two give the same reports.
+misled by an LP answer). On the partitions of tests/test_coverage.py (and their holed copies) the two
+give the same reports; on benchmarks/coverage.py's the same verdicts (pop_mpqp1_007: 'undecided' for
+both, the fast path past the facet where the thorough one stops at its 5,000 pieces, and stopping at
+another past its 20,000).
 
 What is certified: every facet piece with an inscribed ball of radius > ``tol.COVERAGE`` is covered.
 So no hole of Theta_f is wider than about ``tol.COVER_OFFSET`` (scaled units).
@@ -61,7 +63,7 @@ from .polytope import SAME_CLOSE, LPCounter, chebyshev, same_hyperplane, vertice
 from .qp import solve_qp
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
-_C_MAX_PIECES = 5000   # pieces of one facet the C examines before it leaves the facet to the Python
+_C_MAX_PIECES = 20000  # pieces of one facet the C examines before it leaves the facet to the Python
 _CHUNK = 16384         # facets per batch of the fast path (between progress reports)
 
 
