@@ -1,19 +1,18 @@
-"""Worker processes that a Ctrl-C can neither leave half-started, nor make print tracebacks, nor hang.
+"""Worker processes that a Ctrl-C neither leaves half-started nor makes print tracebacks or hang.
 
 A Ctrl-C in a terminal sends SIGINT to the whole foreground process group: to the workers as well as
-to the process that started them. :func:`spawn_pool` starts each worker with SIGINT ignored (a
-disposition that survives exec, and that Python then keeps), so only the starting process acts on it:
-its KeyboardInterrupt leaves the ``with`` block, whose exit terminates the workers. While the workers
-start, this process defers a Ctrl-C until they run (it is raised inside the ``with`` block), so that it
-never cuts short the pickle a starting worker is being sent. Only during each worker's fork and exec
-(milliseconds) is SIGINT ignored here too.
+to the process that started them. :func:`spawn_pool`'s workers ignore SIGINT from their initializer
+on, so only the starting process acts on it: its KeyboardInterrupt leaves the ``with`` block, whose
+exit terminates the workers. While the workers start, the starting process defers a Ctrl-C until they
+run (it is raised inside the ``with`` block), so that it never cuts short the pickle a starting worker
+is being sent. (A worker hit by a terminal's Ctrl-C in the fraction of a second before its initializer
+runs can still print a traceback; the run ends as cleanly.)
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import multiprocessing.util
 import signal
 import threading
 
@@ -21,8 +20,9 @@ import threading
 @contextlib.contextmanager
 def spawn_pool(jobs: int, initializer=None, initargs=()):
     """A ``multiprocessing`` pool of ``jobs`` spawned workers, ended (terminated) when the block exits."""
+    start = (_ignore_sigint, (initializer, tuple(initargs)))
     if threading.current_thread() is not threading.main_thread():
-        with multiprocessing.get_context("spawn").Pool(jobs, initializer, initargs) as pool:
+        with multiprocessing.get_context("spawn").Pool(jobs, *start) as pool:
             yield pool
         return
     caught, handler = [], signal.getsignal(signal.SIGINT)
@@ -30,8 +30,7 @@ def spawn_pool(jobs: int, initializer=None, initargs=()):
     if defer:
         signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
     try:
-        with _children_ignore_sigint():
-            pool = multiprocessing.get_context("spawn").Pool(jobs, initializer, initargs)
+        pool = multiprocessing.get_context("spawn").Pool(jobs, *start)
     finally:
         if defer:
             signal.signal(signal.SIGINT, handler)
@@ -41,22 +40,8 @@ def spawn_pool(jobs: int, initializer=None, initargs=()):
         yield pool
 
 
-@contextlib.contextmanager
-def _children_ignore_sigint():
-    """Processes spawned in the block (from this, the main thread) start with SIGINT ignored."""
-    spawn = multiprocessing.util.spawnv_passfds
-
-    def spawn_ignoring(path, args, passfds):
-        if threading.current_thread() is not threading.main_thread():
-            return spawn(path, args, passfds)
-        during = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            return spawn(path, args, passfds)
-        finally:
-            signal.signal(signal.SIGINT, during)
-
-    multiprocessing.util.spawnv_passfds = spawn_ignoring
-    try:
-        yield
-    finally:
-        multiprocessing.util.spawnv_passfds = spawn
+def _ignore_sigint(initializer, initargs):
+    """A worker's start: SIGINT ignored, then the caller's initializer."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if initializer is not None:
+        initializer(*initargs)
