@@ -120,6 +120,7 @@ def run(function, args, timeout):
 
 
 HARNESS = r"""
+#define _POSIX_C_SOURCE 199309L
 #include <math.h>
 #include <stdio.h>
 #include <time.h>

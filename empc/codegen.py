@@ -45,8 +45,9 @@ FEASIBLE_MARGIN = tol.LOCATE
 _FLOAT_MAX = float(np.finfo(np.float32).max)
 
 #: Partitions of more regions than this get :func:`empc.locate.build_locator`'s tree, smaller ones
-#: :func:`empc.tree.build_tree`'s (which clips each node's regions: minutes beyond about 1,000 regions).
-LOCATOR_REGIONS = 1000
+#: :func:`empc.tree.build_tree`'s: its lattice leaves keep the cart-pole's tables 7-10x smaller (Nu = 10,
+#: 1,615 regions: 1.6 MB against 11 MB), in minutes up to about 2,000 regions and hours beyond.
+LOCATOR_REGIONS = 2000
 
 #: The largest index C99's int is sure to hold (16 bits); trees with a larger one use wider types.
 _INT_MAX = 32767
