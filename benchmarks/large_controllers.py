@@ -29,9 +29,7 @@ import multiprocessing
 import os
 import pickle
 import platform
-import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path

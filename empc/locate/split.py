@@ -1,16 +1,19 @@
 """The split search of a node: which hyperplanes are tried, and in which order.
 
-Candidates are hyperplanes of the node's regions' interior facets not yet on the node's path: the
-``_BY_COUNT`` that are a facet of the most of the node's regions (long facets, which cut few regions),
-and those of the ``_PIVOTS`` regions whose points lie nearest the median of the node's region points
-(facets through the middle of the cell, which halve it), at most ``_CANDIDATES`` in all.
+Candidates are the hyperplanes of the node's regions' interior facets not yet on the node's path; of
+more than ``_CANDIDATES``, a sample fixed by the ids (a hash order, the same in any process) and up to
+``_PIVOT_PLANES`` facets of the ``_PIVOTS`` regions whose points lie nearest the median of the node's
+points (facets through the middle of the cell).
 
-Each is scored without an LP, from what is known or cheap (ParametricDAQP's criteria on estimated
-sides): a region with the hyperplane as a facet is on its own side only; one whose Chebyshev ball lies
-in the cell and crosses the hyperplane by more than ``tol.REDUNDANCY`` is on both; any other is put on
-the side of its point in the cell, an optimistic guess the node's LPs correct for the hyperplane chosen.
-The key, smallest first: the larger number of laws of the two sides (the depth below the node), their
-sum, the larger number of regions, the regions on both sides, the hyperplane id (determinism).
+They are ranked without an LP (:func:`ranked`, ParametricDAQP's criteria on estimated sides): a region
+with the hyperplane as a facet is on its own side only; one whose Chebyshev ball lies in the cell and
+crosses the hyperplane by more than ``tol.REDUNDANCY`` is on both; any other is put on the side of its
+point in the cell, an optimistic guess. The build (:func:`.build.decide`) then scores the best of them
+exactly with the compiled kernel (``score_splits``: the sides of :func:`.build.place`, with LPs) and
+places them in that order. The key, smallest first: the larger number of laws of the two sides (the
+depth below the node), the regions on both sides (the duplication), the larger number of regions, the
+summed number of laws, the hyperplane id (determinism). On cart-pole Nu = 6 exact scores of 32
+candidates give 1,540 nodes, the estimate's best 4 placed 3,784, its best one 7,667.
 """
 
 from __future__ import annotations
