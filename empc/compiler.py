@@ -22,8 +22,9 @@ from empc.errors import BudgetError, EmpcError, InfeasibleError
 from empc.progress import Progress
 
 #: Partitions of more regions than this get :func:`empc.locate.build_locator`'s tree, smaller ones
-#: :func:`empc.tree.build_tree`'s (which clips each node's regions: minutes beyond about 1,000 regions).
-LOCATOR_REGIONS = 1000
+#: :func:`empc.tree.build_tree`'s: its lattice leaves keep the cart-pole's tables 7-10x smaller (Nu = 10,
+#: 1,615 regions: 1.6 MB against 11 MB), in minutes up to about 2,000 regions and hours beyond.
+LOCATOR_REGIONS = 2000
 
 
 def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False, jobs=1,
