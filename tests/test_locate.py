@@ -90,8 +90,9 @@ def built():
     return get
 
 
+# (cart-pole Nu = 10, 1,615 regions, is left to benchmarks/large_controllers.py: minutes to build)
 CASES = ["random-3d", "random-2u", "degenerate", "pop_041", "cartpole-6",
-         pytest.param("random-2425", marks=pytest.mark.slow), pytest.param("cartpole-10", marks=pytest.mark.slow)]
+         pytest.param("random-2425", marks=pytest.mark.slow)]
 
 
 @pytest.fixture(params=CASES)
