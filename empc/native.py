@@ -24,6 +24,12 @@ class Function:
     params: tuple[tuple[str, object], ...]
 
 
+def params(text: str) -> tuple[tuple[str, object], ...]:
+    """Named parameters from ``"name:kind, ..."``, kinds i (int), d (double) and p (a pointer)."""
+    kinds = {"i": ctypes.c_int, "d": ctypes.c_double, "p": ctypes.c_void_p}
+    return tuple((name, kinds[kind]) for name, kind in (item.strip().split(":") for item in text.split(",")))
+
+
 @dataclass(frozen=True)
 class Mirror:
     """A ``ctypes.Structure`` mirroring the C struct ``c_name``; ``complete`` when it holds all of it

@@ -11,7 +11,7 @@ import ctypes
 import numpy as np
 from scipy.optimize import linprog
 
-from empc.native import Function, load
+from empc.native import Function, load, params
 
 _OPTIMAL = 0
 
@@ -19,17 +19,12 @@ _OPTIMAL = 0
 _INT, _DOUBLE, _POINTER = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
 
 
-def _params(text):
-    """Named parameters from "name:type, ..." with types i (int), d (double), p (pointer)."""
-    kinds = {"i": _INT, "d": _DOUBLE, "p": _POINTER}
-    return tuple((name, kinds[kind]) for name, kind in (item.strip().split(":") for item in text.split(",")))
-
 
 #: locate.h's functions, as it declares them (tests/test_native.py compares).
 _LOCATE_FUNCTIONS = (
-    Function("side_lps", _INT, _params("count:i, n:i, a:p, sense:p, region:p, offsets:p, G:p, h:p, A:p, b:p, "
+    Function("side_lps", _INT, params("count:i, n:i, a:p, sense:p, region:p, offsets:p, G:p, h:p, A:p, b:p, "
                                        "width:i, codes:p, ncut:p, x:p, value:p, status:p")),
-    Function("score_splits", _INT, _params("count:i, n:i, J:p, A:p, b:p, m:i, S:p, P:p, inball:p, width:i, codes:p, "
+    Function("score_splits", _INT, params("count:i, n:i, J:p, A:p, b:p, m:i, S:p, P:p, inball:p, width:i, codes:p, "
                                            "ncut:p, offsets:p, G:p, h:p, plane:p, side:p, centres:p, radii:p, law:p, "
                                            "n_laws:i, lo:p, hi:p, margin:d, keys:p")),
 )

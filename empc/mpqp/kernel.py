@@ -20,42 +20,37 @@ import numpy as np
 
 from empc import tolerances as tol
 from empc.mpqp.partition import Ragged
-from empc.native import Function, Mirror, load
+from empc.native import Function, Mirror, load, params
 
 _INT, _DOUBLE = ctypes.c_int, ctypes.c_double
 _POINTER = ctypes.c_void_p
 
 
-def _params(text):
-    """Named parameters from "name:type, ..." with types i (int), d (double), p (pointer)."""
-    kinds = {"i": _INT, "d": _DOUBLE, "p": _POINTER}
-    return tuple((name, kinds[kind]) for name, kind in (item.strip().split(":") for item in text.split(",")))
-
 
 #: lp.h's functions, as it declares them (tests/test_native.py compares).
 _LP_FUNCTIONS = (
-    Function("minimal_rows", _INT, _params("m:i, n:i, G:p, g:p, center:p, rows:p, implied:p, n_rows:i, start:i, "
+    Function("minimal_rows", _INT, params("m:i, n:i, G:p, g:p, center:p, rows:p, implied:p, n_rows:i, start:i, "
                                            "bound:p, keep:p, in_box:i, redundancy:d, feasibility:d, lps:p")),
-    Function("lp_max", _INT, _params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d")),
-    Function("simplex", _INT, _params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d, W:p, size:p, "
+    Function("lp_max", _INT, params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d")),
+    Function("simplex", _INT, params("m:i, n:i, A:p, b:p, c:p, x:p, y:p, max_iterations:i, above:d, W:p, size:p, "
                                       "QR:p")),
-    Function("critical_region", _INT, _params("pb:p, key:p, k:i, out:p")),
-    Function("region_work", _INT, _params("m:i, nv:i, n:i")),
-    Function("facet_ball", _INT, _params("m:i, n:i, G:p, g:p, f:i, m2:i, E:p, e:p, cap:d, zero_row:d, "
+    Function("critical_region", _INT, params("pb:p, key:p, k:i, out:p")),
+    Function("region_work", _INT, params("m:i, nv:i, n:i")),
+    Function("facet_ball", _INT, params("m:i, n:i, G:p, g:p, f:i, m2:i, E:p, e:p, cap:d, zero_row:d, "
                                          "feasibility:d, min_radius:d, radius:p")),
-    Function("exchange_pieces", _INT, _params("m:i, n:i, G:p, g:p, f:i, center:p, p:i, ratios:p, skip:p, "
+    Function("exchange_pieces", _INT, params("m:i, n:i, G:p, g:p, f:i, center:p, p:i, ratios:p, skip:p, "
                                               "margin:d, zero_row:d, redundancy:d, feasibility:d, min_radius:d, "
                                               "keep:p")),
-    Function("balls", _INT, _params("count:i, n:i, span:p, G:p, h:p, mc:i, Gc:p, hc:p, x0:p, doubt:d, thin:d, "
+    Function("balls", _INT, params("count:i, n:i, span:p, G:p, h:p, mc:i, Gc:p, hc:p, x0:p, doubt:d, thin:d, "
                                     "centre:p, radius:p, decided:p")),
 )
 
 #: cover.h's functions (the coverage certificate's batch, empc/mpqp/coverage.py).
 _COVER_FUNCTIONS = (
-    Function("cover_facets", _INT, _params("n:i, G:p, g:p, offsets:p, regions:i, row_at:p, row_count:p, values:p, "
+    Function("cover_facets", _INT, params("n:i, G:p, g:p, offsets:p, regions:i, row_at:p, row_count:p, values:p, "
                                            "region_centres:p, count:i, facet:p, region:p, slack:d, offset_tol:d, "
                                            "coverage:d, step:d, max_pieces:i, verdict:p, lps:p")),
-    Function("regions_holding", _INT, _params("n:i, G:p, g:p, offsets:p, count:i, lo:p, hi:p, t:p, margin:d, "
+    Function("regions_holding", _INT, params("n:i, G:p, g:p, offsets:p, count:i, lo:p, hi:p, t:p, margin:d, "
                                               "found:p, value:p")),
 )
 
@@ -197,13 +192,13 @@ _EXPLORER_FUNCTIONS = (
     Function("ex_new", _POINTER, (("pb", _POINTER), ("out", _POINTER), ("max_regions", _INT), ("margin", _DOUBLE),
                                   ("close", _DOUBLE), ("finish", _FINISH), ("cover", _COVER), ("width", _WIDTH),
                                   ("threads", _INT))),
-    Function("ex_free", None, _params("X:p")),
-    Function("ex_facets", None, _params("X:p, G:p, g:p, nb_at:p, nb_n:p")),
-    Function("ex_lookup", _INT, _params("X:p, key:p, k:i")),
-    Function("ex_add", _INT, _params("X:p, id:i")),
-    Function("ex_push", _INT, _params("X:p, r:i")),
-    Function("ex_explore", _INT, _params("X:p, budget:i")),
-    Function("ex_store", _INT, _params("X:p, key:p, k:i, nf:i, G:p, g:p, start:p, kind:p, index:p, outside:p, "
+    Function("ex_free", None, params("X:p")),
+    Function("ex_facets", None, params("X:p, G:p, g:p, nb_at:p, nb_n:p")),
+    Function("ex_lookup", _INT, params("X:p, key:p, k:i")),
+    Function("ex_add", _INT, params("X:p, id:i")),
+    Function("ex_push", _INT, params("X:p, r:i")),
+    Function("ex_explore", _INT, params("X:p, budget:i")),
+    Function("ex_store", _INT, params("X:p, key:p, k:i, nf:i, G:p, g:p, start:p, kind:p, index:p, outside:p, "
                                        "alpha:p, lam:p, center:p, radius:d, Kz:p, kz:p")),
 )
 _OVER_BUDGET = -3              # the C's codes: -2 out of memory, -4 a callback raised (failed)
