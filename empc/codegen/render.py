@@ -295,7 +295,6 @@ def _c_tables(tree, kf, real) -> dict:
         "lattice_law": ints(tree.lattice_law),
         "term_first": ints(tree.term_first),
         "term_mask": [", ".join(f"{int(v)}U" for v in tree.term_mask)],
-        "index_limit": offsets if offsets > _INT_GUARANTEED else 0,
         "law_index_type": _UINT_LEAST[law_bytes],
         "mask_type": _UINT_LEAST[mask_bytes],
         "law_F": rows(law_F),
@@ -314,19 +313,19 @@ def _c_tables(tree, kf, real) -> dict:
         "kf_D": rows(kf.D),
         "kf_L": rows(kf.L),
         "table_bytes": str(tree.table_bytes(real_size=8 if real == "double" else 4)),
-        **_index_types(tree),
+        **_index_types(offsets),
     }
 
 
-def _index_types(tree) -> dict:
-    """The C types of the child tables and of the node, leaf and row indices: int while every index
-    (times n_theta, as the code forms it) fits a 16-bit int, else int_least32_t and long."""
-    largest = max(tree.n_nodes, tree.n_laws * tree.nu, len(tree.feasible_e)) * tree.n_theta
-    if largest > 2**31 - 1:
-        raise ValueError(f"the tree's tables are too large to index in C ({largest} entries)")
-    wide = largest > _INT_GUARANTEED
+def _index_types(offsets) -> dict:
+    """The C types of the child tables and of the node, leaf and row indices: int while the largest offset
+    the evaluator forms fits C's guaranteed int, else int_least32_t and long (and the #error guard on
+    INT_MAX for the offsets that stay int)."""
+    if offsets > 2**31 - 1:
+        raise ValueError(f"the tree's tables are too large to index in C ({offsets} entries)")
+    wide = offsets > _INT_GUARANTEED
     return {"wide_index": wide, "child_type": "int_least32_t" if wide else "int",
-            "index_type": "long" if wide else "int"}
+            "index_type": "long" if wide else "int", "index_limit": offsets if wide else 0}
 
 
 # --------------------------------------------------------------------------------------------------
