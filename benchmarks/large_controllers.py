@@ -1,4 +1,5 @@
-"""Point location of large controllers: empc.locate.build_locator against empc.tree.build_tree.
+"""Large controllers: the whole compile and its point location, the walk (empc.locate) against the tree
+(empc.tree) where the tree finishes.
 
 Run on demand::
 
@@ -8,16 +9,18 @@ Run on demand::
 Cases: ``cartpoleNU`` (examples/cartpole_2n.toml with mpc.control_horizon = NU), ``quadtankNU``
 (examples/quadtank.toml, 9 parameters), ``popIII`` (pop_mpqp1_III of benchmarks/data/pop_mpqp1.json, u0 =
 z_1 unbounded). Each stage runs in a forked child, stopped after its timeout: the enumeration
-(``solve_mpqp(jobs=N)``), the new build (``build_locator(jobs=N)``), then today's tree (``build_tree(jobs=N)``,
-``--old-timeout``). Times are wall clock.
+(``solve_mpqp(jobs=N)``), the walk's build (``build_locator``), today's tree (``build_tree(jobs=N)``,
+``--old-timeout``) and, for the spec cases, the whole ``empc compile`` (enumeration, coverage certificate,
+point location, code generation; codegen.max_table_bytes raised to 1 GB, codegen.point_location =
+"walk"). Times are wall clock.
 
-For each finished tree the table gives nodes, depth, table bytes (double), the worst-case multiply-adds
-and the C time per evaluation: a harness with the generated controller's evaluate loop (the Theta_f
-test, the walk, the law, the clip; codegen_templates/c/controller.c.j2) over the tree's tables, built
-with ``cc -O2``, timed over ``--evaluations`` distinct theta drawn uniformly in the box (the mean of 5
-passes, after one warm-up; trees with lattice leaves are not timed). ``info`` is the issue's measure of what the tables must hold: laws x nu x
-(n_theta + 1) + hyperplanes x (n_theta + 1) reals (8 bytes each), the distinct hyperplanes of the
-regions' facets.
+Evaluation, over ``--evaluations`` distinct theta drawn uniformly in the box: ``steps`` are the regions a
+walk visits (mean / max); ``C ns`` is the generated C's ``<name>_evaluate`` (cc -O2, the mean of 5
+passes after a warm-up) for the spec cases, and the compiled kernel's walk (empc/locate/native/locate.c,
+the same algorithm, through one ctypes call) for the POP problems; ``cc s`` compiles the generated C.
+``info`` is the issue's measure of what the tables must hold: laws x nu x (n_theta + 1) + hyperplanes x
+(n_theta + 1) reals (8 bytes each), the distinct hyperplanes of the regions' facets. Today's tree is timed
+with its own harness (trees with lattice leaves are not timed).
 """
 
 from __future__ import annotations
@@ -74,6 +77,80 @@ def _enumerate(case, jobs, out):
     with open(out, "wb") as f:
         pickle.dump((name, partition, maps), f)
     return {"time": elapsed, "regions": len(partition)}
+
+
+def _compile(case, out_dir):
+    import empc
+    from empc.spec import spec_from_dict
+
+    stem = "cartpole_2n" if case.startswith("cartpole") else "quadtank"
+    horizon = int(case[len("cartpole" if stem == "cartpole_2n" else "quadtank"):])
+    spec = empc.load_spec(ROOT / "examples" / f"{stem}.toml")
+    raw = copy.deepcopy(spec.raw)
+    raw["mpc"]["control_horizon"] = horizon
+    raw.setdefault("explicit", {})["max_regions"] = 10**6
+    raw.setdefault("codegen", {}).update(max_table_bytes=10**9, point_location="walk")
+    spec = spec_from_dict(raw, f"{stem}.toml")
+    start = time.perf_counter()
+    folder = empc.compile(spec, out_dir, targets=("c",), jobs=2)
+    return {"time": time.perf_counter() - start, "folder": str(folder), "name": spec.name}
+
+
+GENERATED_HARNESS = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <time.h>
+#include "%(name)s.h"
+int main(int argc, char **argv)
+{
+    static %(name)s_real theta[%(count)d * %(NAME)s_N_THETA];
+    %(name)s_real u[%(NAME)s_N_U], sum = 0; long i, pass; int status = 0; double best = 0;
+    FILE *f = fopen(argv[1], "rb");
+    (void)argc;
+    if (f == NULL || fread(theta, sizeof(%(name)s_real), %(count)d * %(NAME)s_N_THETA, f)
+        != (size_t)%(count)d * %(NAME)s_N_THETA) return 1;
+    fclose(f);
+    for (pass = 0; pass < 6; ++pass) {
+        struct timespec t0, t1;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (i = 0; i < %(count)d; ++i) { status += %(name)s_evaluate(&theta[i * %(NAME)s_N_THETA], u); sum += u[0]; }
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        if (pass) best += (t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec);
+    }
+    printf("%%.2f %%d %%g\n", best / 5 / %(count)d, status, sum);
+    return 0;
+}
+"""
+
+
+def generated_c_time(folder, name, lb, ub, count, work):
+    """(ns per ``<name>_evaluate`` of the generated C, cc -O2 seconds) over ``count`` theta in the box."""
+    folder = Path(folder)
+    c_file, exe, data = work / "main.c", work / "generated", work / "theta.bin"
+    c_file.write_text(GENERATED_HARNESS % {"name": name, "NAME": name.upper(), "count": count})
+    cc = os.environ.get("CC") or "cc"
+    started = time.perf_counter()
+    result = subprocess.run([cc, "-O2", "-std=c99", "-I", str(folder), "-o", str(exe), str(c_file),
+                             str(folder / f"{name}.c"), "-lm"], capture_output=True, text=True, check=False)
+    compile_time = time.perf_counter() - started
+    if result.returncode != 0:
+        return None, compile_time
+    rng = np.random.default_rng(0)
+    (lb + (ub - lb) * rng.random((count, len(lb)))).astype(np.float64).tofile(data)
+    result = subprocess.run([str(exe), str(data)], capture_output=True, text=True, check=False)
+    return (float(result.stdout.split()[0]) if result.returncode == 0 else None), compile_time
+
+
+def walk_profile(locator, lb, ub, count):
+    """(mean steps, max steps, kernel ns per location) over ``count`` theta in the box."""
+    rng = np.random.default_rng(0)
+    thetas = lb + (ub - lb) * rng.random((count, len(lb)))
+    locator.locate_many(thetas[:100])
+    start = time.perf_counter()
+    _, _, steps = locator.locate_many(thetas)
+    ns = (time.perf_counter() - start) / count * 1e9
+    steps = np.where(steps < 0, locator.max_steps, steps)
+    return float(steps.mean()), int(steps.max()), ns
 
 
 def _build(which, jobs, partition_file, out):
@@ -208,26 +285,19 @@ def c_time(tree, lb, ub, count, work):
     return float(result.stdout.split()[0]), compile_time
 
 
-def distinct_hyperplanes(partition):
-    from empc.locate.hyperplanes import scaled_facets
-
-    lb, ub = np.asarray(partition.problem.lb, float), np.asarray(partition.problem.ub, float)
-    facets = scaled_facets(partition.regions, (ub + lb) / 2, (ub - lb) / 2)
-    return int(facets.interior.sum())
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", default=DEFAULT_CASES)
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--timeout", type=float, default=600.0, help="seconds for the enumeration and new build")
+    parser.add_argument("--timeout", type=float, default=600.0, help="seconds for each stage of the walk")
     parser.add_argument("--old-timeout", type=float, default=300.0, help="seconds for build_tree (0: skip)")
     parser.add_argument("--evaluations", type=int, default=100_000)
     args = parser.parse_args(argv)
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jobs = {args.jobs}, "
           f"timeouts {args.timeout:g} s / {args.old_timeout:g} s")
-    header = ("| controller | n_theta | regions | laws | enum s | build s | nodes | depth | table bytes | "
-              "info bytes | mult-adds | C ns | cc s | today's tree: build s, nodes, depth, bytes, C ns |")
+    header = ("| controller | n_theta | regions | laws | enum s | walk build s | compile s | leaves | depth | "
+              "hyperplanes | table bytes | info bytes | steps mean / max | C ns | cc s | "
+              "today's tree: build s, nodes, depth, bytes, C ns |")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     for case in args.cases.split(","):
@@ -235,45 +305,49 @@ def main(argv=None):
             work = Path(tmp)
             status, enum = run(_enumerate, (case, args.jobs, work / "partition.pkl"), args.timeout)
             if status != "ok":
-                print(f"| {case} | | | | {status} {enum or ''} | | | | | | | | | |", flush=True)
+                print(f"| {case} | | | | {status} {enum or ''} |" + " |" * 11, flush=True)
                 continue
             with open(work / "partition.pkl", "rb") as f:
                 name, partition, maps = pickle.load(f)
             problem = partition.problem
             lb, ub = np.asarray(problem.lb, float), np.asarray(problem.ub, float)
-            planes = distinct_hyperplanes(partition)
-            cells = []
-            for which, timeout in (("new", args.timeout), ("old", args.old_timeout)):
-                if timeout <= 0:
-                    cells.append("skipped")
-                    continue
-                status, built = run(_build, (which, args.jobs, work / "partition.pkl", work / f"{which}.pkl"), timeout)
-                if status != "ok":
-                    cells.append(f"{status} ({timeout:g} s)" if status == "timeout" else status)
-                    continue
-                with open(work / f"{which}.pkl", "rb") as f:
-                    tree = pickle.load(f)
-                # the harness has no lattice leaves: today's trees with them are not timed
-                ns, cc_time = (None, 0.0) if tree.n_lattices else c_time(tree, lb, ub, args.evaluations, work)
-                cells.append((built["time"], tree, ns, cc_time))
-            new, old = cells
             n = len(lb)
-            if isinstance(new, tuple):
-                t, tree, ns, cc_time = new
-                info = 8 * (tree.n_laws * tree.nu * (n + 1) + planes * (n + 1))
-                row = (f"{t:.1f} | {tree.n_nodes} | {tree.depth} | {tree.table_bytes()} | {info} | "
-                       f"{tree.worst_case_multiply_adds()} | {ns if ns is None else f'{ns:.0f}'} | {cc_time:.1f}")
-                laws = tree.n_laws
+            status, built = run(_build, ("new", args.jobs, work / "partition.pkl", work / "new.pkl"), args.timeout)
+            if status != "ok":
+                walk = f"{status} | | | | | | | | | | |"
+                laws = ""
             else:
-                row, laws = f"{new} | | | | | | | ", ""
-            if isinstance(old, tuple):
-                t, tree, ns, _ = old
-                lattice = f" ({tree.n_lattices} lattice leaves)" if tree.n_lattices else ""
-                old_cell = f"{t:.1f} s, {tree.n_nodes}{lattice}, {tree.depth}, {tree.table_bytes()}, " \
-                           f"{ns if ns is None else f'{ns:.0f}'}"
+                with open(work / "new.pkl", "rb") as f:
+                    locator = pickle.load(f)
+                laws = locator.n_laws
+                mean, most, kernel_ns = walk_profile(locator, lb, ub, args.evaluations)
+                compiled, ns, cc_time = "", kernel_ns, 0.0
+                if case.startswith(("cartpole", "quadtank")):
+                    status, done = run(_compile, (case, work / "out"), args.timeout)
+                    if status == "ok":
+                        compiled = f"{done['time']:.1f}"
+                        ns, cc_time = generated_c_time(done["folder"], done["name"], lb, ub, args.evaluations, work)
+                    else:
+                        compiled, ns = status, None
+                c_ns = "" if ns is None else (f"{ns:.0f}" if case.startswith(("cartpole", "quadtank"))
+                                              else f"{ns:.0f} (kernel)")
+                walk = (f"{built['time']:.1f} | {compiled} | {locator.n_leaves} | {locator.depth} | {locator.n_planes} | "
+                        f"{locator.table_bytes()} | {locator.info_bytes()} | {mean:.2f} / {most} | {c_ns} | "
+                        f"{cc_time:.1f}")
+            if args.old_timeout > 0:
+                status, old = run(_build, ("old", args.jobs, work / "partition.pkl", work / "old.pkl"), args.old_timeout)
+                if status == "ok":
+                    with open(work / "old.pkl", "rb") as f:
+                        tree = pickle.load(f)
+                    ns, _ = (None, 0.0) if tree.n_lattices else c_time(tree, lb, ub, args.evaluations, work)
+                    lattice = f" ({tree.n_lattices} lattice leaves)" if tree.n_lattices else ""
+                    old_cell = f"{old['time']:.1f} s, {tree.n_nodes}{lattice}, {tree.depth}, {tree.table_bytes()}, " \
+                               f"{ns if ns is None else f'{ns:.0f}'}"
+                else:
+                    old_cell = f"{status} ({args.old_timeout:g} s)" if status == "timeout" else status
             else:
-                old_cell = old
-            print(f"| {name} | {n} | {enum['regions']} | {laws} | {enum['time']:.2f} | {row} | {old_cell} |",
+                old_cell = "skipped"
+            print(f"| {name} | {n} | {enum['regions']} | {laws} | {enum['time']:.2f} | {walk} | {old_cell} |",
                   flush=True)
 
 

@@ -21,10 +21,11 @@ from empc.codegen.render import TARGETS, check_real, check_targets, render
 from empc.errors import BudgetError, EmpcError, InfeasibleError
 from empc.progress import Progress
 
-#: Partitions of more regions than this get :func:`empc.locate.build_locator`'s tree, smaller ones
-#: :func:`empc.tree.build_tree`'s: its lattice leaves keep the cart-pole's tables 7-10x smaller (Nu = 10,
-#: 1,615 regions: 1.6 MB against 11 MB), in minutes up to about 2,000 regions and hours beyond.
-LOCATOR_REGIONS = 2000
+#: With ``codegen.point_location = "auto"``, partitions of more regions than this are located by the walk
+#: (:func:`empc.locate.build_locator`: built in about a second per 5,000 regions), smaller ones by the tree
+#: (:func:`empc.tree.build_tree`: a walk of a few comparisons, but its build takes minutes from a few hundred
+#: regions in 7-9 parameters; docs/performance.md).
+LOCATOR_REGIONS = 500
 
 
 def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False, jobs=1,
@@ -97,7 +98,7 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
             coverage = certify_coverage(partition, progress=lambda done, total: covered({"done": done, "total": total}),
                                         jobs=jobs)
         with _budget(spec, "codegen.max_table_bytes"):
-            if len(partition) > LOCATOR_REGIONS and spec.codegen.lattice_laws is None:
+            if _walks(spec, len(partition)):
                 tree = build_locator(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
                                      spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
                                      real_size=8 if real == "double" else 4, progress=clock.stage("point location"),
@@ -110,6 +111,14 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
                        coverage=coverage_entry(coverage))
     return write_folder(files, out_dir, spec.name, force=force)
+
+
+def _walks(spec, n_regions) -> bool:
+    """Whether the spec's controller locates theta by the walk (empc.locate) rather than the tree."""
+    choice = spec.codegen.point_location
+    if choice == "auto":
+        return n_regions > LOCATOR_REGIONS and spec.codegen.lattice_laws is None
+    return choice == "walk"
 
 
 @contextlib.contextmanager

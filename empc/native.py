@@ -25,8 +25,8 @@ class Function:
 
 
 def params(text: str) -> tuple[tuple[str, object], ...]:
-    """Named parameters from ``"name:kind, ..."``, kinds i (int), d (double) and p (a pointer)."""
-    kinds = {"i": ctypes.c_int, "d": ctypes.c_double, "p": ctypes.c_void_p}
+    """Named parameters from ``"name:kind, ..."``, kinds i (int), q (int64_t), d (double) and p (a pointer)."""
+    kinds = {"i": ctypes.c_int, "q": ctypes.c_int64, "d": ctypes.c_double, "p": ctypes.c_void_p}
     return tuple((name, kinds[kind]) for name, kind in (item.strip().split(":") for item in text.split(",")))
 
 

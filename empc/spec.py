@@ -114,6 +114,7 @@ class CodegenSpec:
     max_table_bytes: int
     lattice_laws: int | None = None     # laws per lattice leaf at most (build_tree); None: by partition size
     max_seconds: float | None = None    # the compile's time limit; None: none
+    point_location: str = "auto"        # "auto" | "tree" (empc.tree) | "walk" (empc.locate)
 
 
 @dataclass(frozen=True)
@@ -249,7 +250,8 @@ def spec_from_dict(data, source=None) -> Spec:
     estimator = _estimator(r, top.table("estimator", ("kind", "process_noise", "disturbance_noise",
                                                       "measurement_noise")), plant, nd)
     explicit = _explicit(r, top.table("explicit", ("max_regions", "box")), plant, mpc, disturbance)
-    codegen_table = top.table("codegen", ("real", "max_table_bytes", "lattice_laws", "max_seconds"))
+    codegen_table = top.table("codegen", ("real", "max_table_bytes", "lattice_laws", "max_seconds",
+                                          "point_location"))
     codegen = CodegenSpec(real=codegen_table.read("real", "double", r.string, choices=("double", "float")),
                           max_table_bytes=codegen_table.read("max_table_bytes", 4194304, r.integer,
                                                              at_least=1),
@@ -257,7 +259,9 @@ def spec_from_dict(data, source=None) -> Spec:
                                                           at_most=LATTICE_BITS)
                           if codegen_table.has("lattice_laws") else None,
                           max_seconds=codegen_table.read("max_seconds", None, r.number, above=0.0)
-                          if codegen_table.has("max_seconds") else None)
+                          if codegen_table.has("max_seconds") else None,
+                          point_location=codegen_table.read("point_location", "auto", r.string,
+                                                            choices=("auto", "tree", "walk")))
     return Spec(name=name, sample_time=sample_time, plant=plant, mpc=mpc, disturbance=disturbance,
                 estimator=estimator, explicit=explicit, codegen=codegen,
                 source=None if source is None else str(source), raw=copy.deepcopy(dict(data)))

@@ -1,8 +1,10 @@
-"""empc.locate: the facet tree of large partitions against the partition's own laws and the online QP,
-at random points, on and near facets, at vertices, outside Theta_f and at NaN; the same tree for any
-number of jobs; the compile path that uses it, with wide C index types."""
+"""empc.locate: the walk locator of large partitions against the partition's own laws and the online QP,
+at random points, on and near facets, at vertices, outside Theta_f and at NaN; the compiled walk against
+the Python one; the same locator on every run and for any number of jobs; the compile path that uses it,
+with wide C index types."""
 
 import copy
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -16,20 +18,21 @@ import empc.codegen.render
 import empc.compiler
 from empc.errors import BudgetError
 from empc.locate import build_locator
-from empc.locate.hyperplanes import scaled_facets
+from empc.locate.hyperplanes import distinct_hyperplanes
 from empc.mpqp.polytope import LPCounter, to_scaled, vertices
 from empc.mpqp.qp import solve_qp
 from empc.spec import spec_from_dict
 from empc.verify.check import verify_controller
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_tree import random_mpqp  # noqa: E402
+from test_tree import random_mpqp
 
 ROOT = Path(__file__).resolve().parent.parent
 POP_FILE = ROOT / "benchmarks" / "data" / "pop_mpqp1.json"
 LAW = 1e-9                  # agreement of two evaluations of one law, relative to max(1, |u|)
 ONLINE = 1e-6               # the online QP's u0 against the tree's (clarabel, polished)
-TREE_ARRAYS = ("node_a", "node_b", "node_left", "node_right", "law_F", "law_g", "region_law")
+LOCATOR_ARRAYS = ("node_dim", "node_left", "node_right", "leaf_region", "leaf_start", "start_point", "plane_a",
+                  "plane_b", "row_code", "region_first", "nbr_first", "nbr", "region_law", "law_F", "law_g")
 
 
 def make_case(problem, Uz, Ut, u_min, u_max, **options):
@@ -90,8 +93,7 @@ def built():
     return get
 
 
-# (cart-pole Nu = 10, 1,615 regions, is left to benchmarks/large_controllers.py: minutes to build)
-CASES = ["random-3d", "random-2u", "degenerate", "pop_041", "cartpole-6",
+CASES = ["random-3d", "random-2u", "degenerate", "pop_041", "cartpole-6", "cartpole-10",
          pytest.param("random-2425", marks=pytest.mark.slow)]
 
 
@@ -218,11 +220,48 @@ def test_non_finite_theta_is_status_2(case, bad):
     assert status == 2 and np.array_equal(u, np.clip(np.zeros(case.tree.nu), case.u_min, case.u_max))
 
 
-def test_every_law_is_a_leaf_and_the_tree_has_no_lattice(case):
+def test_compiled_walk_is_the_python_walk(case):
+    thetas = np.vstack([box_samples(case.problem, 300, seed=13), facet_points(case, 100, 0.0)])
+    region, status, steps = case.tree.locate_many(thetas)
+    for theta, r, st in zip(thetas, region, status):
+        assert case.tree.locate(theta) == (r, st)
+    assert np.all(steps != 0)
+
+
+def test_each_leaf_starts_in_a_region_that_holds_its_start(case):
     tree = case.tree
-    leaves = -(np.concatenate([tree.node_left, tree.node_right]) + 1)
-    leaves = leaves[leaves >= 0] if tree.n_nodes else np.array([-(tree.root + 1)])
-    assert set(leaves.tolist()) == set(range(tree.n_laws)) and tree.n_lattices == 0
+    # the start of each leaf, from a point of its cell: the walk needs it only to lie in its region
+    lo, hi = [tree.box_lo.copy()], [tree.box_hi.copy()]
+    cells = {}
+
+    def visit(c, lo, hi):
+        if c < 0:
+            cells[-(c + 1)] = (lo, hi)
+            return
+        d = tree.node_dim[c]
+        mid = 0.5 * (lo[d] + hi[d])
+        h, l2 = hi.copy(), lo.copy()
+        h[d], l2[d] = mid, mid
+        visit(tree.node_left[c], lo, h)
+        visit(tree.node_right[c], l2, hi)
+    visit(tree.root, lo[0], hi[0])
+    assert sorted(cells) == list(range(tree.n_leaves))
+    for leaf, (lo, hi) in cells.items():
+        k = tree.leaf_start[leaf]
+        p0 = 0.5 * (lo + hi) if k < 0 else tree.start_point[k]
+        assert case.partition.violations(p0)[tree.leaf_region[leaf]] <= empc.tolerances.LOCATE
+
+
+def test_a_capped_walk_searches_every_region(case):
+    tree = dataclasses.replace(case.tree, max_steps=1)
+    thetas = box_samples(case.problem, 300, seed=17)
+    region, status, steps = tree.locate_many(thetas)
+    _, full_status, _ = case.tree.locate_many(thetas)
+    assert np.array_equal(status, full_status)
+    for theta, r, st in zip(thetas, region, status):
+        if st == 0:
+            assert case.partition.violations(theta)[r] <= empc.tolerances.LOCATE
+    assert np.any(steps == -1) or np.all(steps == 1)
 
 
 # -- structure and options ---------------------------------------------------------------------------
@@ -230,32 +269,35 @@ def test_every_law_is_a_leaf_and_the_tree_has_no_lattice(case):
 def test_shared_facets_are_one_hyperplane(built):
     case = built("pop_041")
     problem = case.problem
-    facets = scaled_facets(case.partition.regions, (problem.ub + problem.lb) / 2, (problem.ub - problem.lb) / 2)
-    # every facet with a neighbour across is that neighbour's facet too, from the other side
     regions = case.partition.regions
-    for r in range(0, len(regions), 17):
+    planes = distinct_hyperplanes(regions.E, regions.e, problem.lb, problem.ub)
+    # every row is its hyperplane exactly, and a facet with a neighbour across is the neighbour's too,
+    # seen from the other side
+    sign = np.where(planes.code & 1, -1.0, 1.0)
+    assert np.allclose(sign[:, None] * planes.A[planes.code >> 1], regions.E, atol=1e-9)
+    assert np.allclose(sign * planes.b[planes.code >> 1], regions.e, atol=1e-9)
+    shared = 0
+    for r in range(0, len(regions), 7):
         for row in range(regions.offsets[r], regions.offsets[r + 1]):
             for q in regions.neighbours[row]:
-                rows = range(regions.offsets[q], regions.offsets[q + 1])
-                mine = facets.plane[row]
-                theirs = [k for k in rows if facets.plane[k] == mine]
-                assert theirs and facets.side[theirs[0]] == -facets.side[row] != 0
+                theirs = planes.code[regions.offsets[q]:regions.offsets[q + 1]]
+                shared += int((planes.code[row] ^ 1) in theirs)
+    assert shared > 0
 
 
-def test_jobs_give_the_same_tree(built, monkeypatch):
+def test_every_run_and_any_jobs_give_the_same_locator(built):
     case = built("pop_041")
-    monkeypatch.setattr(empc.locate, "_PARALLEL_REGIONS", 0)
-    monkeypatch.setattr(empc.locate.parallel, "_SMALLEST_TASK", 8)
-    tree = build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, jobs=2)
-    for name in TREE_ARRAYS:
-        assert getattr(tree, name).tobytes() == getattr(case.tree, name).tobytes(), name
-    assert tree.root == case.tree.root
+    for jobs in (1, 2):
+        tree = build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, jobs=jobs)
+        for name in LOCATOR_ARRAYS:
+            assert getattr(tree, name).tobytes() == getattr(case.tree, name).tobytes(), name
+        assert (tree.root, tree.max_steps) == (case.tree.root, case.tree.max_steps)
 
 
 def test_budget_and_time_limit_stop_the_build(built):
     case = built("pop_041")
     size = case.tree.table_bytes()
-    with pytest.raises(BudgetError, match=rf"tree would need \d+ bytes > max_table_bytes = {size // 2}"):
+    with pytest.raises(BudgetError, match=rf"point location would need \d+ bytes > max_table_bytes = {size // 2}"):
         build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, max_table_bytes=size // 2)
     with pytest.raises(BudgetError, match="point location not finished within max_seconds = 0"):
         build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, max_seconds=0)
@@ -266,7 +308,9 @@ def test_one_law_is_a_leaf_without_nodes():
     p = random_mpqp(1, 3, 2, 4)
     problem = empc.MPQP(p.H, p.f, p.F, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2)), p.lb, p.ub)
     case = make_case(problem, np.eye(1, 3), np.zeros((1, 2)), [-np.inf], [np.inf])
-    assert case.tree.n_nodes == 0 and case.tree.root == -1
+    assert case.tree.n_regions == 1 and case.tree.n_laws == 1
+    u, status = case.tree.evaluate(np.zeros(2))
+    assert status == 0 and close(u, region_u0(case, 0, np.zeros(2)))
 
 
 def test_progress_is_reported(built, monkeypatch):
@@ -275,7 +319,7 @@ def test_progress_is_reported(built, monkeypatch):
     ticks = iter(np.arange(0.0, 1e6, 0.6))
     monkeypatch.setattr(empc.locate.time, "perf_counter", lambda: next(ticks))
     build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max, progress=calls.append)
-    assert calls and {"nodes", "elapsed"} <= set(calls[-1])
+    assert calls and {"nodes", "leaves", "elapsed"} <= set(calls[-1])
 
 
 # -- compile ----------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-import empc.locate.lp as locate_lp
+import empc.locate.kernel as locate_kernel
 import empc.mpqp.kernel as mpqp_kernel
 import empc.tree.kernel as tree_kernel
 from empc.native import LayoutError, Mirror, c_layouts, check_layouts
@@ -18,9 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 HEADERS = {"lp.h": ROOT / "empc/mpqp/native/lp.h", "explore.h": ROOT / "empc/mpqp/native/explore.h",
            "cover.h": ROOT / "empc/mpqp/native/cover.h",
            "tree.h": ROOT / "empc/tree/native/tree.h", "locate.h": ROOT / "empc/locate/native/locate.h"}
-BOUND = {**mpqp_kernel.FUNCTIONS, **tree_kernel.FUNCTIONS, **locate_lp.FUNCTIONS}
+BOUND = {**mpqp_kernel.FUNCTIONS, **tree_kernel.FUNCTIONS, **locate_kernel.FUNCTIONS}
 LIBRARIES = {"empc.mpqp._lp": ("lp.h", "explore.h", "cover.h"), "empc.tree._tree": ("tree.h",),
-             "empc.locate._locate": ("locate.h", "lp.h")}
+             "empc.locate._locate": ("locate.h",)}
 
 needs_kernel = pytest.mark.skipif(mpqp_kernel.KERNEL is None or tree_kernel.KERNEL is None,
                                   reason="empc was installed without its compiled parts (no C compiler)")
@@ -45,7 +45,7 @@ def ctype_of(c_type: str):
     """The ctypes type a C type is bound with: int, double, a pointer (or a callback) as void *."""
     if "*" in c_type or c_type in ("Finish", "Cover", "Width"):
         return "pointer"
-    return {"int": "int", "double": "double", "void": None}[c_type.replace("const ", "")]
+    return {"int": "int", "int64_t": "int64", "double": "double", "void": None}[c_type.replace("const ", "")]
 
 
 def kind_of(ctypes_type):
@@ -55,6 +55,8 @@ def kind_of(ctypes_type):
         return "int"
     if ctypes_type in (ctypes.c_double,):
         return "double"
+    if ctypes_type is ctypes.c_int64:
+        return "int64"
     return "pointer"
 
 

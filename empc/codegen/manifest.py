@@ -84,12 +84,21 @@ def manifest(spec, tree, real, spec_hash, files, targets, n_regions, coverage) -
         "depth": int(tree.depth),
         "nodes": int(tree.n_nodes),
         "lattice_leaves": int(tree.n_lattices),
+        "point_location": _point_location(tree),
         "table_bytes": int(tree.table_bytes(real_size=real_size)),
         "worst_case_multiply_adds": int(tree.worst_case_multiply_adds()),
         "status": {"0": "inside Theta_f", "1": "outside Theta_f (fallback law, clipped)",
                    "2": "non-finite input (u = 0 clipped to the bounds)"},
     }
     return _canonical_json(manifest).encode("utf-8")
+
+
+def _point_location(tree) -> dict:
+    """How the generated code locates theta: the tree, or the k-d tree and the walk (empc.locate)."""
+    if tree.kind == "tree":
+        return {"kind": "tree"}
+    return {"kind": "walk", "leaves": int(tree.n_leaves), "hyperplanes": int(tree.n_planes),
+            "max_steps": int(tree.max_steps)}
 
 
 def _json_bound(x):

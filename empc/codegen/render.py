@@ -204,19 +204,27 @@ def _common_context(spec, tree, kf, spec_hash) -> dict:
         "n_reference": str(len(spec.mpc.tracked)),
         "n_state": str(kf.n_state),
         "n_u_prev": str(n_up),
+        "kind": tree.kind,
         "n_nodes": str(tree.n_nodes),
         "n_laws": str(tree.n_laws),
-        "n_feasible": str(len(tree.feasible_e)),
-        "n_bounds": str(int(tree.feasible_bounds.sum())),
-        "n_facets": str(int((~tree.feasible_bounds).sum())),
         "depth": str(tree.depth),
         "n_lattices": tree.n_lattices,
-        "max_pieces": str(tree.most_pieces),
         "root": str(int(tree.root)),
+        **(_tree_counts(tree) if tree.kind == "tree" else _walk_counts(tree)),
         "status_ok": str(STATUS_OK),
         "status_outside": str(STATUS_OUTSIDE),
         "status_invalid": str(STATUS_INVALID),
     }
+
+
+def _tree_counts(tree) -> dict:
+    return {"n_feasible": str(len(tree.feasible_e)), "n_bounds": str(int(tree.feasible_bounds.sum())),
+            "n_facets": str(int((~tree.feasible_bounds).sum())), "max_pieces": str(tree.most_pieces)}
+
+
+def _walk_counts(locator) -> dict:
+    return {"n_regions": str(locator.n_regions), "n_planes": str(locator.n_planes),
+            "max_steps": str(locator.max_steps)}
 
 
 def _bounds(tree):
@@ -231,6 +239,35 @@ def _python_tables(tree, kf) -> dict:
         return [_tuple(_double(v) for v in row) for row in np.asarray(M, float)]
 
     laws = [_tuple(_tuple(_double(v) for v in row) for row in F) for F in np.asarray(tree.law_F, float)]
+    if tree.kind == "walk":
+        return {**_python_walk_tables(tree, rows), **_python_common(tree, kf, laws, rows)}
+    return {**_python_tree_tables(tree, rows), **_python_common(tree, kf, laws, rows)}
+
+
+def _python_walk_tables(w, rows) -> dict:
+    def ints(values):
+        return _tuple(str(int(v)) for v in values)
+
+    first, nfirst = w.region_first, w.nbr_first
+    return {
+        "box_lo": _tuple(_double(v) for v in w.box_lo),
+        "box_hi": _tuple(_double(v) for v in w.box_hi),
+        "node_dim": ints(w.node_dim),
+        "node_left": ints(w.node_left),
+        "node_right": ints(w.node_right),
+        "leaf_region": ints(w.leaf_region),
+        "leaf_start": ints(w.leaf_start),
+        "start_point": rows(w.start_point),
+        "plane_a": rows(w.plane_a),
+        "plane_b": _tuple(_double(v) for v in w.plane_b),
+        "region_rows": [ints(w.row_code[first[r]:first[r + 1]]) for r in range(w.n_regions)],
+        "neighbours": [_tuple(ints(w.nbr[nfirst[i]:nfirst[i + 1]]) for i in range(first[r], first[r + 1]))
+                       for r in range(w.n_regions)],
+        "region_law": ints(w.region_law),
+    }
+
+
+def _python_tree_tables(tree, rows) -> dict:
     return {
         "margin": _double(FEASIBLE_MARGIN),
         "node_a": rows(np.asarray(tree.node_a, float).reshape(tree.n_nodes, tree.n_theta)),
@@ -242,11 +279,17 @@ def _python_tables(tree, kf) -> dict:
         "term_mask": [_tuple(_tuple(str(int(v)) for v in tree.term_mask[i:j])
                              for i, j in zip(first[:-1], first[1:]))
                       for first in _lattice_term_first(tree)],
-        "law_F": laws,
-        "law_g": rows(tree.law_g),
         "bounds": [_tuple([str(j), _double(c), _double(e)]) for j, c, e in zip(*_bounds(tree))],
         "facet_E": rows(np.asarray(tree.feasible_E[~tree.feasible_bounds], float).reshape(-1, tree.n_theta)),
         "facet_e": [_double(v) for v in tree.feasible_e[~tree.feasible_bounds]],
+    }
+
+
+def _python_common(tree, kf, laws, rows) -> dict:
+    return {
+        "margin": _double(FEASIBLE_MARGIN),
+        "law_F": laws,
+        "law_g": rows(tree.law_g),
         "u_min": _tuple(_python_bound(v) for v in tree.u_min),
         "u_max": _tuple(_python_bound(v) for v in tree.u_max),
         "u_rest": _tuple(_double(v) for v in _u_rest(tree)),
@@ -264,7 +307,6 @@ def _lattice_term_first(tree):
 
 
 def _c_tables(tree, kf, real) -> dict:
-    from empc.tree import lattice_bytes
 
     number = _double if real == "double" else _single
 
@@ -274,8 +316,47 @@ def _c_tables(tree, kf, real) -> dict:
         lines = [", ".join(number(v) for v in row) for row in M.reshape(M.shape[0], -1)] if M.size else []
         return lines or [", ".join([number(0.0)] * pad_width)]
 
-    def ints(values):
-        return [", ".join(str(int(v)) for v in values)] if len(values) else ["0"]
+    def ints(values, per_line=None):
+        values = [str(int(v)) for v in values]
+        if not values:
+            return ["0"]
+        if per_line is None:
+            return [", ".join(values)]
+        return [", ".join(values[i:i + per_line]) for i in range(0, len(values), per_line)]
+
+    if tree.kind == "walk":
+        return {**_c_walk_tables(tree, rows, ints, number), **_c_common(tree, kf, real, rows, number)}
+    return {**_c_tree_tables(tree, rows, ints), **_c_common(tree, kf, real, rows, number)}
+
+
+def _c_walk_tables(w, rows, ints, number) -> dict:
+    n = w.n_theta
+    # the largest offset formed in the evaluator's index type: a hyperplane's or law's row, a table's index
+    offsets = max(w.n_planes * n, w.n_laws * w.nu * n + n, len(w.start_point) * n, 2 * w.n_planes, len(w.nbr),
+                  w.n_rows + 1, w.n_nodes, w.n_leaves)
+    return {
+        "box_lo": ", ".join(number(v) for v in w.box_lo),
+        "box_hi": ", ".join(number(v) for v in w.box_hi),
+        "node_dim": ints(w.node_dim, 32),
+        "node_left": ints(w.node_left, 16),
+        "node_right": ints(w.node_right, 16),
+        "leaf_region": ints(w.leaf_region, 16),
+        "leaf_start": ints(w.leaf_start, 16),
+        "start_point": rows(w.start_point),
+        "plane_a": rows(w.plane_a),
+        "plane_b": rows(np.asarray(w.plane_b, float).reshape(-1, 1)),
+        "row_code": [", ".join(str(int(v)) for v in w.row_code[w.region_first[r]:w.region_first[r + 1]])
+                     for r in range(w.n_regions)],
+        "region_first": ints(w.region_first, 16),
+        "nbr_first": ints(w.nbr_first, 16),
+        "nbr": ints(w.nbr, 16),
+        "region_law": ints(w.region_law, 16),
+        **_index_types(offsets),
+    }
+
+
+def _c_tree_tables(tree, rows, ints) -> dict:
+    from empc.tree import lattice_bytes
 
     law_bytes, mask_bytes = lattice_bytes(tree.n_laws, tree.most_pieces)
     # The largest offset the evaluator forms in int (node * N_THETA, row * N_THETA, ...): C guarantees
@@ -283,10 +364,7 @@ def _c_tables(tree, kf, real) -> dict:
     offsets = max(tree.n_nodes * tree.n_theta, tree.n_laws * tree.nu * tree.n_theta + tree.n_theta,
                   len(tree.feasible_e) * tree.n_theta, len(tree.term_mask), len(tree.lattice_law))
     node_a = np.asarray(tree.node_a, float).reshape(tree.n_nodes, tree.n_theta)
-    law_F = np.asarray(tree.law_F, float).reshape(tree.n_laws * tree.nu, tree.n_theta)
     return {
-        "real": real,
-        "margin": number(FEASIBLE_MARGIN),
         "node_a": rows(node_a),
         "node_b": rows(np.asarray(tree.node_b, float).reshape(-1, 1)),
         "node_left": ints(tree.node_left),
@@ -297,13 +375,22 @@ def _c_tables(tree, kf, real) -> dict:
         "term_mask": [", ".join(f"{int(v)}U" for v in tree.term_mask)],
         "law_index_type": _UINT_LEAST[law_bytes],
         "mask_type": _UINT_LEAST[mask_bytes],
-        "law_F": rows(law_F),
-        "law_g": rows(tree.law_g),
         "bound_index": ints(_bounds(tree)[0]),
         "bound_coef": rows(_bounds(tree)[1].reshape(-1, 1)),
         "bound_e": rows(_bounds(tree)[2].reshape(-1, 1)),
         "facet_E": rows(np.asarray(tree.feasible_E[~tree.feasible_bounds], float).reshape(-1, tree.n_theta)),
         "facet_e": rows(np.asarray(tree.feasible_e[~tree.feasible_bounds], float).reshape(-1, 1)),
+        **_index_types(offsets),
+    }
+
+
+def _c_common(tree, kf, real, rows, number) -> dict:
+    law_F = np.asarray(tree.law_F, float).reshape(tree.n_laws * tree.nu, tree.n_theta)
+    return {
+        "real": real,
+        "margin": number(FEASIBLE_MARGIN),
+        "law_F": rows(law_F),
+        "law_g": rows(tree.law_g),
         "u_min": ", ".join(_c_bound(v, number) for v in tree.u_min),
         "u_max": ", ".join(_c_bound(v, number) for v in tree.u_max),
         "u_rest": ", ".join(number(v) for v in _u_rest(tree)),
@@ -313,7 +400,6 @@ def _c_tables(tree, kf, real) -> dict:
         "kf_D": rows(kf.D),
         "kf_L": rows(kf.L),
         "table_bytes": str(tree.table_bytes(real_size=8 if real == "double" else 4)),
-        **_index_types(offsets),
     }
 
 

@@ -1,268 +1,256 @@
-"""The build over node cells: a cell's regions placed on the sides of its hyperplane, and the tree grown
-from the root in pre-order.
+"""The build of a :class:`~empc.locate.model.Locator`: the walk tables from the partition, then the k-d
+tree of start points refined where sampled walks are long.
 
-A cell is what a node knows of the regions that meet it (``Cell``): their ids, a point of each region's
-part in the cell, whether the region's Chebyshev ball lies in the cell, and the region's cuts, the
-hyperplanes on the path that cut it (the others hold the whole region, so its part in the cell is the
-region and its cuts). What a node does depends on its cell only, so subtrees can be grown in any order
-and in any process (:mod:`.parallel`) and give the same tree.
-
-Placing a region on the sides of hyperplane j (:func:`place`), ``tol.REDUNDANCY`` the margin: a region with
-j as a facet is on its own side only; one whose ball lies in the cell and crosses j is on both; else
-its point tells one side and one LP the other (max or min of a_j't over its part; both LPs for a point
-on j), none for a side the region's bounding box does not reach. So a child's regions are all that meet its cell by more than the margin, and a cell whose
-regions share one law is that law's leaf. A hyperplane is taken only when each child has fewer regions
-than the node; the candidates of :mod:`.split` are tried in their order (``_ATTEMPTS`` of them), then the
-facets of the node's smallest region (tree.py's step 5): each such node puts one of its facets on the
-path, so once all are, the cell lies in that region and is its leaf.
+The tree grows breadth first. A cell's walk starts at its centre, in the region that holds it (found by
+walking there from the parent's start); a cell whose centre is outside Theta_f starts from the centre of
+the region where that walk left Theta_f. ``_SAMPLES`` points drawn in the cell (a generator seeded once,
+so the tree is the same on every run) are walked to from the start; a cell whose longest such walk
+crosses more than ``_TARGET_STEPS`` regions is halved, along the coordinate its sampled crossings are most
+due to (a crossing's share of coordinate l: |a_l d_l| / sum |a d|, a the facet's normal, d the walk's
+direction), until the tree has ``_LEAVES_PER_REGION`` leaves per region. A walk
+is exact from any start, so the samples only shape the tree's speed, never its answers.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from types import SimpleNamespace
 
 import numpy as np
 
 from empc import tolerances as tol
-from empc.locate.lp import KERNEL, extents
-from empc.locate.split import candidates, ranked, rows_of
+from empc.errors import BudgetError
+from empc.locate import kernel
+from empc.locate.hyperplanes import distinct_hyperplanes
+from empc.locate.model import INSIDE, Locator, table_bytes, walk
 
-#: The best ranked candidates scored exactly at one node (compiled kernel), at most ...
-_SCORED = 32
+#: Points walked to in each new cell to score it ...
+_SAMPLES = 8
 
-#: ... and at most this many (region, candidate) pairs at a node of many regions (at least _ATTEMPTS
-#: candidates) ...
-_SCORED_PAIRS = 8192
+#: ... the least mean of regions beyond the first a cell not inside its start region is scored with ...
+_UNSURE = 0.05
 
-#: ... and placed, in the order of their keys, until one leaves each child fewer regions (then the
-#: fallback).
-_ATTEMPTS = 4
+#: ... the tree grows while it has fewer leaves than this many per region (and at least _MIN_LEAVES) ...
+_LEAVES_PER_REGION = 4
+_MIN_LEAVES = 64
 
-#: The key of a split that leaves a child all of the node's regions (score_splits in locate.c).
-_NEVER = np.iinfo(np.int64).max
+#: ... splitting the cells of the highest scores, at least _BATCH of them at once, none this deep.
+_BATCH = 256
+_MAX_DEPTH = 60
 
+#: The build's walks search every region past this many (a walk that long goes round in rounding).
+_BUILD_CAP = 2000
 
-@dataclass(frozen=True, eq=False)
-class Cell:
-    """A node's view of the regions that meet its cell.
-
-    Attributes
-    ----------
-    S : (k,) intp region ids
-    P : (k, n) a point of each region's part in the cell
-    inball : (k,) bool, the region's Chebyshev ball lies in the cell
-    cuts : (k, w) int64 codes of the path hyperplanes that cut each region (2 j: a_j't <= b_j, 2 j + 1:
-        a_j't >= b_j), the first ``ncut`` of each row
-    ncut : (k,) intc
-    path : tuple of the hyperplane ids on the node's path
-    """
-
-    S: np.ndarray
-    P: np.ndarray
-    inball: np.ndarray
-    cuts: np.ndarray
-    ncut: np.ndarray
-    path: tuple
-
-    def __len__(self) -> int:
-        return len(self.S)
+#: The walk's step cap: this many times the longest sampled walk, plus _CAP_MARGIN (at most the regions).
+_CAP_FACTOR = 4
+_CAP_MARGIN = 32
 
 
-def root_cell(facets) -> Cell:
-    k, n = facets.centres.shape
-    return Cell(S=np.arange(k), P=facets.centres.copy(), inball=np.ones(k, bool), cuts=np.zeros((k, 0), np.int64),
-                ncut=np.zeros(k, np.intc), path=())
+def walk_tables(partition):
+    """The walk's tables of a partition: hyperplanes, row codes, offsets, neighbours and centres."""
+    regions = partition.regions
+    problem = partition.problem
+    planes = distinct_hyperplanes(regions.E, regions.e, problem.lb, problem.ub)
+    nb = regions.neighbours
+    count = np.asarray(nb.count, np.int64)
+    nbr_first = np.concatenate([[0], np.cumsum(count)]).astype(np.int64)
+    take = np.repeat(np.asarray(nb.at, np.int64), count) + np.arange(int(count.sum())) - np.repeat(nbr_first[:-1], count)
+    return SimpleNamespace(plane_a=planes.A, plane_b=planes.b, row_code=planes.code,
+                           region_first=np.asarray(regions.offsets, np.int64), nbr_first=nbr_first,
+                           nbr=np.asarray(nb.values, np.int64)[take], n_regions=len(regions),
+                           region_centre=np.ascontiguousarray(regions.centers, float))
 
 
-def _blend(p, x, a, target):
-    """Points on the segments p -> x (rows) where a't reaches ``target`` (clipped to the segment)."""
-    ap, ax = p @ a, x @ a
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = np.clip(np.where(ax != ap, (target - ap) / (ax - ap), 0.0), 0.0, 1.0)
-    return p + lam[:, None] * (x - p)
+def _walk(w, targets, starts, regions, blame=False):
+    """(end region, status, steps) of walks capped at _BUILD_CAP regions (then every region is searched: the
+    build's walks are exact); with ``blame`` also the coordinates' shares of each walk's crossings (None
+    without the kernel)."""
+    cap = min(w.n_regions, _BUILD_CAP)
+    if kernel.AVAILABLE:
+        return kernel.walk(w, targets, starts, regions, tol.LOCATE, cap, blame)
+    out = np.array([walk(w, x, p, int(r), tol.LOCATE, cap) if np.all(np.isfinite(x)) else (r, 2, 0)
+                    for x, p, r in zip(targets, starts, regions)], np.int64).reshape(-1, 3)
+    return (out[:, 0], out[:, 1], out[:, 2]) + ((None,) if blame else ())
 
 
-def place(facets, cell, j, rows, owner):
-    """The children (left, right) of ``cell`` split by hyperplane j (module docstring); rows and owner:
-    the cell's rows (:func:`.split.rows_of`)."""
-    S, P = cell.S, cell.P
-    a, b = facets.A[j], facets.b[j]
-    margin = tol.REDUNDANCY
-    hit = (facets.plane[rows] == j) & (facets.side[rows] != 0)
-    known_left = np.zeros(len(S), bool)
-    known_right = np.zeros(len(S), bool)
-    known_left[owner[hit & (facets.side[rows] > 0)]] = True
-    known_right[owner[hit & (facets.side[rows] < 0)]] = True
-    known = known_left | known_right
-    d = P @ a - b
-    dc = facets.centres[S] @ a - b
-    rho = facets.radii[S]
-    cross = ~known & cell.inball & (np.abs(dc) < rho - margin)
-    rest = ~known & ~cross
-    p_left, p_right = rest & (d < -margin), rest & (d > margin)
-    p_on = rest & ~p_left & ~p_right
-    lo, hi = facets.lo[S] * a, facets.hi[S] * a      # the box bounds a't: no LP for a side it cannot reach
-    reach_right = np.maximum(lo, hi).sum(axis=1) - b > margin
-    reach_left = np.minimum(lo, hi).sum(axis=1) - b < -margin
-    up = np.flatnonzero((p_left | p_on) & reach_right)           # max a't
-    down = np.flatnonzero((p_right | p_on) & reach_left)         # min a't
-    lps = np.concatenate([up, down])
-    sense = np.concatenate([np.ones(len(up), np.intc), -np.ones(len(down), np.intc)])
-    value, x = extents(facets, a, sense, S[lps], cell.cuts[lps], cell.ncut[lps], P[lps])
-    vmax, xmax = np.full(len(S), -np.inf), P.copy()
-    vmin, xmin = np.full(len(S), np.inf), P.copy()
-    vmax[up], xmax[up] = value[:len(up)], x[:len(up)]
-    vmin[down], xmin[down] = value[len(up):], x[len(up):]
-    ext_right, ext_left = vmax > b + margin, vmin < b - margin
-    left = known_left | cross | p_left | ext_left
-    right = known_right | cross | p_right | ext_right
-    left |= p_on & ~left & ~right                # a sliver on j counts as left
-    both = left & right
-    # points of the children
-    PL, PR = P.copy(), P.copy()
-    c = facets.centres[S]
-    PL[cross] = c[cross] - np.outer((rho + dc)[cross] / 2, a)
-    PR[cross] = c[cross] + np.outer((rho - dc)[cross] / 2, a)
-    moved = ext_left & ~p_left & ~cross
-    PL[moved] = _blend(P[moved], xmin[moved], a, 0.5 * (b + vmin[moved]))
-    moved = ext_right & ~p_right & ~cross
-    PR[moved] = _blend(P[moved], xmax[moved], a, 0.5 * (b + vmax[moved]))
-    in_left = cell.inball & (known_left | (dc <= margin - rho))
-    in_right = cell.inball & (known_right | (dc >= rho - margin))
-    path = cell.path + (int(j),)
-    children = []
-    for side, inside, points, inball in ((0, left, PL, in_left), (1, right, PR, in_right)):
-        keep = np.flatnonzero(inside)
-        cut = both[keep]
-        cuts, ncut = cell.cuts[keep], cell.ncut[keep].copy()
-        if cut.any():
-            width = int(ncut[cut].max()) + 1
-            if width > cuts.shape[1]:
-                cuts = np.hstack([cuts, np.full((len(keep), width - cuts.shape[1]), -1, np.int64)])
-            else:
-                cuts = cuts.copy()
-            cuts[np.flatnonzero(cut), ncut[cut]] = 2 * int(j) + side
-            ncut[cut] += 1
-        children.append(Cell(S=S[keep], P=np.ascontiguousarray(points[keep]), inball=inball[keep], cuts=cuts,
-                             ncut=ncut, path=path))
-    return children[0], children[1]
+def _axis_weights(w, lb, ub):
+    """How densely the regions' facets cross each coordinate, in the scaled box: the mean of the rows'
+    scaled normal components."""
+    a = np.abs(w.plane_a[w.row_code >> 1]) * (ub - lb)
+    a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)
+    return a.mean(axis=0) if len(a) else np.ones(len(lb))
 
 
-def decide(facets, law, n_laws, cell):
-    """What a node of ``cell`` is: ``(code, None, None, None)`` for a leaf (child code -(l + 1)), or
-    ``(None, j, left, right)`` for a node testing hyperplane j, with its child cells."""
-    labels = law[cell.S]
-    if len(cell) == 0 or np.all(labels == labels[0]):
-        return -(int(labels[0]) + 1) if len(cell) else None, None, None, None
-    m = len(cell)
-    rows, owner = rows_of(facets, cell.S)
-    J = candidates(facets, cell.S, cell.P, cell.path, rows)
-    if len(J):
-        local = np.unique(labels, return_inverse=True)[1].reshape(-1)
-        n_local = int(local.max()) + 1
-        scored = min(_SCORED, max(_ATTEMPTS, _SCORED_PAIRS // m))
-        if KERNEL is None or len(J) > scored:
-            J = ranked(facets, cell.S, cell.P, cell.inball, local, n_local, J, rows, owner)[:scored]
-        if KERNEL is not None:
-            keys = KERNEL.score_splits(facets, cell, J, local, n_local, tol.REDUNDANCY)
-            order = np.lexsort((J, *keys.T[::-1]))
-            J = J[order[keys[order, 0] < _NEVER]]
-        for j in J[:_ATTEMPTS]:
-            left, right = place(facets, cell, j, rows, owner)
-            if len(left) < m and len(right) < m:
-                return None, int(j), left, right
-    # fallback: the facets of the smallest region, each with some region beyond it
-    r = int(np.lexsort((cell.S, facets.radii[cell.S]))[0])
-    region = cell.S[r]
-    lo, hi = facets.offsets[region], facets.offsets[region + 1]
-    on_path = set(cell.path)
-    for row in range(lo, hi):
-        j, side = int(facets.plane[row]), int(facets.side[row])
-        if side == 0 or j in on_path:
-            continue
-        left, right = place(facets, cell, j, rows, owner)
-        if len(right if side > 0 else left):
-            return None, j, left, right
-    return -(int(law[region]) + 1), None, None, None
+def _inside_start(w, R0, LO, HI):
+    """Which cells [LO, HI] lie in their start region R0 (every row's maximum over the box, in closed form:
+    a'c + sum |a| h <= b), and for the others the coordinates' shares in the rows that the box crosses."""
+    first, last = w.region_first[R0], w.region_first[R0 + 1]
+    count = last - first
+    owner = np.repeat(np.arange(len(R0)), count)
+    rows = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count) + np.repeat(first, count)
+    code = w.row_code[rows]
+    a = w.plane_a[code >> 1] * np.where(code & 1, -1.0, 1.0)[:, None]
+    b = w.plane_b[code >> 1] * np.where(code & 1, -1.0, 1.0)
+    c, h = 0.5 * (LO + HI)[owner], 0.5 * (HI - LO)[owner]
+    spread = np.abs(a) * h
+    crossed = np.einsum("ij,ij->i", a, c) + spread.sum(axis=1) - b > tol.LOCATE
+    inside = np.ones(len(R0), bool)
+    inside[owner[crossed]] = False
+    share = np.zeros(LO.shape)
+    np.add.at(share, owner[crossed], spread[crossed] / np.maximum(spread[crossed].sum(axis=1, keepdims=True), 1e-300))
+    return inside, share
 
 
-def default_leaf(law, cell, sibling):
-    """The leaf of an empty child (a cell that meets no region: outside Theta_f): the law of the first
-    region of the parent's ``cell`` its ``sibling`` does not hold, else of the parent's first region."""
-    missing = np.setdiff1d(cell.S, sibling.S, assume_unique=True)
-    return -(int(law[missing[0] if len(missing) else cell.S[0]]) + 1)
+class _Cells:
+    """Cells of the k-d tree being grown: bounds, start region and point, start kind (-1 the centre, else
+    its own point), depth, the parent's slot (2 node + side, -1 the root) and the split priority."""
+
+    def __init__(self, n):
+        self.LO, self.HI, self.P0 = (np.zeros((0, n)) for _ in range(3))
+        self.R0, self.OWN, self.DEPTH, self.SLOT = (np.zeros(0, np.int64) for _ in range(4))
+        self.KEY, self.DIM = np.zeros(0), np.zeros(0, np.int64)
+
+    def add(self, **columns):
+        for name, value in columns.items():
+            setattr(self, name, np.concatenate([getattr(self, name), value]))
+
+    def take(self, keep):
+        for name in ("LO", "HI", "P0", "R0", "OWN", "DEPTH", "SLOT", "KEY", "DIM"):
+            setattr(self, name, getattr(self, name)[keep])
 
 
-class Nodes:
-    """Growing node tables: the hyperplane id of each node and its children's codes."""
-
-    def __init__(self):
-        self.plane, self.left, self.right = [], [], []
-
-    def __len__(self) -> int:
-        return len(self.plane)
-
-    def add(self, j) -> int:
-        self.plane.append(j)
-        self.left.append(0)
-        self.right.append(0)
-        return len(self.plane) - 1
-
-    def set(self, slot, code):
-        """Sets the child ``slot`` (node, side) to ``code``; slot None is the root (returned)."""
-        if slot is not None:
-            (self.left if slot[1] == 0 else self.right)[slot[0]] = code
-        return code
-
-    def graft(self, other, code) -> int:
-        """Appends the nodes of a subtree numbered from 0 (root ``code``); returns the root's code here."""
-        offset = len(self.plane)
-        self.plane += other.plane
-        self.left += [c + offset if c >= 0 else c for c in other.left]
-        self.right += [c + offset if c >= 0 else c for c in other.right]
-        return code + offset if code >= 0 else code
-
-    def preorder(self, root):
-        """(plane, left, right) arrays renumbered in pre-order from ``root`` (left first), and the root's
-        code."""
-        if root < 0:
-            return np.zeros(0, np.intp), np.zeros(0, np.int64), np.zeros(0, np.int64), root
-        order, stack = [], [root]
-        while stack:
-            c = stack.pop()
-            if c >= 0:
-                order.append(c)
-                stack += [self.right[c], self.left[c]]
-        new = np.empty(len(self.plane), np.int64)
-        new[order] = np.arange(len(order))
-        left, right = np.array(self.left, np.int64)[order], np.array(self.right, np.int64)[order]
-        left = np.where(left >= 0, new[np.maximum(left, 0)], left)
-        right = np.where(right >= 0, new[np.maximum(right, 0)], right)
-        return np.array(self.plane, np.intp)[order], left, right, 0
+def _score(w, weight, rng, LO, HI, P0, R0, volume):
+    """(priority, split coordinate, longest sampled walk) of new cells: a cell inside its start region
+    never needs a split (priority 0); another's priority is its volume times its sampled walks' mean
+    regions beyond the first (at least _UNSURE), its coordinate the one its crossings are most due to."""
+    m, n = LO.shape
+    inside, share = _inside_start(w, R0, LO, HI)
+    X = LO[:, None, :] + (HI - LO)[:, None, :] * rng.random((m, _SAMPLES, n))
+    _, _, steps, blame = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0), np.repeat(R0, _SAMPLES),
+                               blame=True)
+    steps = np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES)
+    extra = np.maximum(steps.mean(axis=1) - 1.0, _UNSURE)
+    key = np.where(inside, 0.0, volume * extra)
+    due = share + 1e-9 * weight[None, :] * (HI - LO)
+    if blame is not None:
+        due = due + blame.reshape(m, _SAMPLES, n).sum(axis=1)
+    return key, np.argmax(due, axis=1), int(steps.max(initial=1))
 
 
-def grow(facets, law, n_laws, nodes, stack, tick=None, defer=None):
-    """Grows the subtrees of the (cell, slot) pairs on ``stack`` into ``nodes``, in pre-order; ``tick()`` is
-    called at each node (progress, budget, time limit). A cell ``defer(cell, slot)`` takes (returns
-    True for) is left to it. Returns the root's code when the root was on the stack (slot None)."""
-    root = None
+def grow(w, lb, ub, *, tick=None):
+    """The k-d tree over the box [lb, ub] (module docstring): (node_dim, node_left, node_right, leaf_region,
+    leaf_start, start_point, longest sampled walk)."""
+    n = len(lb)
+    rng = np.random.default_rng(0)
+    weight = _axis_weights(w, lb, ub) / (ub - lb)
+    max_leaves = max(_MIN_LEAVES, int(_LEAVES_PER_REGION * w.n_regions))
+    centre = 0.5 * (lb + ub)
+    r, status, _ = _walk(w, centre[None], w.region_centre[:1], np.zeros(1, np.int64))
+    cells = _Cells(n)
+    starts = []                                   # start points of cells whose centre is outside Theta_f
+
+    def place(LO, HI, r, status, depth, slot):
+        own = np.full(len(r), -1, np.int64)
+        P0 = 0.5 * (LO + HI)
+        for i in np.flatnonzero(status != INSIDE):
+            own[i] = len(starts)
+            starts.append(w.region_centre[r[i]])
+            P0[i] = w.region_centre[r[i]]
+        key, dim, longest = _score(w, weight, rng, LO, HI, P0, r, 0.5 ** depth)
+        key = np.where(depth >= _MAX_DEPTH, 0.0, key)
+        cells.add(LO=LO, HI=HI, P0=P0, R0=r, OWN=own, DEPTH=depth, SLOT=slot, KEY=key, DIM=dim)
+        return longest
+
+    longest = place(lb[None].copy(), ub[None].copy(), r, status, np.zeros(1, np.int64), np.array([-1]))
+    dims, children = [], []
+    while len(cells.KEY) < max_leaves:
+        ready = np.flatnonzero(cells.KEY > 0)
+        if not len(ready):
+            break
+        batch = min(len(ready), max(1, (max_leaves - len(cells.KEY))), max(_BATCH, len(cells.KEY) // 8))
+        pick = ready[np.argsort(-cells.KEY[ready], kind="stable")[:batch]]
+        pick.sort()
+        k = len(pick)
+        nodes = len(dims) + np.arange(k)
+        d = cells.DIM[pick]
+        for i, node, slot in zip(pick, nodes, cells.SLOT[pick]):
+            dims.append(int(cells.DIM[i]))
+            children.append([0, 0])
+            if slot >= 0:
+                children[slot >> 1][slot & 1] = int(node)
+        LO, HI, P0, R0, depth = cells.LO[pick], cells.HI[pick], cells.P0[pick], cells.R0[pick], cells.DEPTH[pick] + 1
+        mid = 0.5 * (LO[np.arange(k), d] + HI[np.arange(k), d])
+        hi_left, lo_right = HI.copy(), LO.copy()
+        hi_left[np.arange(k), d] = mid
+        lo_right[np.arange(k), d] = mid
+        keep = np.ones(len(cells.KEY), bool)
+        keep[pick] = False
+        cells.take(keep)
+        LO2, HI2 = np.vstack([LO, lo_right]), np.vstack([hi_left, HI])
+        r, status, _ = _walk(w, 0.5 * (LO2 + HI2), np.vstack([P0, P0]), np.concatenate([R0, R0]))
+        longest = max(longest, place(LO2, HI2, r, status, np.concatenate([depth, depth]),
+                                     np.concatenate([2 * nodes, 2 * nodes + 1])))
+        if tick is not None:
+            tick(len(dims), len(cells.KEY))
+    # the leaves, numbered in the order of the cells
+    for leaf, slot in enumerate(cells.SLOT):
+        if slot >= 0:
+            children[slot >> 1][slot & 1] = -(leaf + 1)
+    dims = np.array(dims, np.int64)
+    left = np.array([c[0] for c in children], np.int64)
+    right = np.array([c[1] for c in children], np.int64)
+    used = np.unique(cells.OWN[cells.OWN >= 0])                # start points of the leaves, renumbered
+    renumber = np.full(len(starts), -1, np.int64)
+    renumber[used] = np.arange(len(used))
+    leaf_start = np.full(len(cells.OWN), -1, np.int64)
+    leaf_start[cells.OWN >= 0] = renumber[cells.OWN[cells.OWN >= 0]]
+    points = np.array(starts, float).reshape(-1, n)[used]
+    return dims, left, right, cells.R0.copy(), leaf_start, points, longest
+
+
+def preorder(dims, left, right):
+    """Node tables renumbered in pre-order from node 0 (left first); the leaves keep their numbers."""
+    if not len(dims):
+        return dims, left, right
+    order, stack = [], [0]
     while stack:
-        cell, slot = stack.pop()
-        if defer is not None and slot is not None and defer(cell, slot):
-            continue
-        code, j, left, right = decide(facets, law, n_laws, cell)
-        if j is None:
-            value = nodes.set(slot, code if code is not None else -1)
-        else:
-            node = nodes.add(j)
-            value = nodes.set(slot, node)
-            for side, child, sibling in ((1, right, left), (0, left, right)):
-                if len(child):
-                    stack.append((child, (node, side)))
-                else:
-                    nodes.set((node, side), default_leaf(law, cell, sibling))
-            if tick is not None:
-                tick(len(nodes))
-        if slot is None:
-            root = value
-    return root
+        c = stack.pop()
+        if c >= 0:
+            order.append(c)
+            stack += [int(right[c]), int(left[c])]
+    new = np.empty(len(dims), np.int64)
+    new[order] = np.arange(len(order))
+    left, right = left[order], right[order]
+    left = np.where(left >= 0, new[np.maximum(left, 0)], left)
+    right = np.where(right >= 0, new[np.maximum(right, 0)], right)
+    return dims[order], left, right
+
+
+def locator(partition, laws, u_min, u_max, *, max_table_bytes=None, real_size=8, tick=None) -> Locator:
+    """The :class:`Locator` of a partition whose region r has first-input law ``laws.F[laws.label[r]]``."""
+    problem = partition.problem
+    lb, ub = np.asarray(problem.lb, float), np.asarray(problem.ub, float)
+    w = walk_tables(partition)
+
+    def check(nodes, leaves):
+        if max_table_bytes is not None:
+            size = table_bytes(len(lb), laws.F.shape[1], len(laws.g), w.n_regions, len(w.plane_b), len(w.row_code),
+                               len(w.nbr), nodes, leaves, 0, real_size)
+            if size > max_table_bytes:
+                raise BudgetError(f"point location would need {size} bytes > max_table_bytes = {max_table_bytes}; "
+                                  f"shrink the parameter box or raise codegen.max_table_bytes")
+
+    def on_level(nodes, leaves):
+        check(nodes, leaves)
+        if tick is not None:
+            tick(nodes, leaves)
+
+    check(0, 1)
+    dims, left, right, leaf_region, leaf_start, start_point, longest = grow(w, lb, ub, tick=on_level)
+    dims, left, right = preorder(dims, left, right)
+    return Locator(box_lo=lb, box_hi=ub, node_dim=dims, node_left=left, node_right=right,
+                   root=0 if len(dims) else -1, leaf_region=leaf_region, leaf_start=leaf_start,
+                   start_point=start_point, plane_a=w.plane_a, plane_b=w.plane_b, row_code=w.row_code,
+                   region_first=w.region_first, nbr_first=w.nbr_first, nbr=w.nbr, region_law=laws.label,
+                   law_F=laws.F, law_g=laws.g, u_min=u_min, u_max=u_max,
+                   max_steps=min(w.n_regions, _CAP_FACTOR * longest + _CAP_MARGIN))

@@ -20,14 +20,37 @@ def merge_laws(F, g, c, s):
     """Law labels of the regions (numbered by first occurrence) and each label's first region.
 
     Laws i, j are the same when their coefficients on t, [F s, F c + g], agree to tol.SAME_LAW times
-    the larger max-abs coefficient of the two."""
+    the larger max-abs coefficient of the two. Copies of one law (the saturated law of thousands of
+    regions) are merged first by hashing the coefficients on a grid of _COPY_GRID of that tolerance, so
+    the pairs compared are among distinct laws only (the k-d tree's pairs grow with the square of the
+    copies)."""
     coeffs = np.concatenate([(F * s).reshape(len(F), -1), F @ c + g], axis=1)
     size = np.max(np.abs(coeffs), axis=1)
-    pairs = cKDTree(coeffs).query_pairs(tol.SAME_LAW * float(size.max()), p=np.inf, output_type="ndarray")
+    if not len(F):
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    grid = _COPY_GRID * tol.SAME_LAW * max(float(size.max()), np.finfo(float).tiny)
+    _, copy_of, inverse = np.unique(np.round(coeffs / grid).astype(np.int64), axis=0, return_index=True,
+                                    return_inverse=True)
+    copy_of = copy_of[inverse.reshape(-1)]
+    # a copy farther from its first than the tolerance (a law much smaller than the largest) stays apart
+    apart = np.max(np.abs(coeffs - coeffs[copy_of]), axis=1) > tol.SAME_LAW * np.maximum(size, size[copy_of])
+    copy_of[apart] = np.flatnonzero(apart)
+    reps = np.unique(copy_of)
+    pairs = cKDTree(coeffs[reps]).query_pairs(tol.SAME_LAW * float(size.max()), p=np.inf, output_type="ndarray")
     if len(pairs):
-        gap = np.max(np.abs(coeffs[pairs[:, 0]] - coeffs[pairs[:, 1]]), axis=1)
-        pairs = pairs[gap <= tol.SAME_LAW * np.maximum(size[pairs[:, 0]], size[pairs[:, 1]])]
+        a, b = reps[pairs[:, 0]], reps[pairs[:, 1]]
+        gap = np.max(np.abs(coeffs[a] - coeffs[b]), axis=1)
+        keep = gap <= tol.SAME_LAW * np.maximum(size[a], size[b])
+        pairs = np.stack([a[keep], b[keep]], axis=1)
+    else:
+        pairs = np.zeros((0, 2), np.intp)
+    copies = np.flatnonzero(copy_of != np.arange(len(F)))
+    pairs = np.vstack([pairs, np.stack([copies, copy_of[copies]], axis=1)])
     return _components(len(F), pairs)
+
+
+#: The grid of the copies' hash, as a fraction of tol.SAME_LAW times the largest coefficient.
+_COPY_GRID = 0.01
 
 
 def _components(m, pairs):

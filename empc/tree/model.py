@@ -118,6 +118,9 @@ class Tree:
             raise ValueError(f"Tree: a lattice leaf has at most {LATTICE_BITS} laws and nu term lists of "
                              "nonzero masks over them")
 
+    #: What the code generator emits for it (empc.locate.Locator's is "walk").
+    kind = "tree"
+
     # -- sizes -------------------------------------------------------------------------------------
 
     @property

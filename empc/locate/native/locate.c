@@ -1,12 +1,20 @@
-/* The hot loop of the point-location build (empc/locate): the LPs that place a node's regions on the
- * sides of its hyperplane, all of a node's in one call.
+/* Point location by a walk (empc/locate): theta's region reached from a start point by crossing facets.
  *
- * LP k is max sense[k] a't over region[k]'s part in the node's cell: the region's rows (G t <= h, rows
- * offsets[r] .. offsets[r + 1] - 1) and its cuts, the hyperplanes on the node's path that cut the region
- * (codes[k width .. k width + ncut[k] - 1]: 2 j for a_j't <= b_j, 2 j + 1 for a_j't >= b_j). It starts from
- * x[k] (n entries, a point of the part) and is solved by lp_max, the enumerator's primal active-set
- * method (empc/mpqp/native/lp.c). On return value[k] is a't at the optimum and x[k] the optimum (status
- * SIDE_OPTIMAL), or status says why not (the caller solves that LP another way).
+ * The tables (docs/design.md, "Point location"): hyperplanes a_j't <= b_j (unit normals); region r's rows
+ * first[r] .. first[r + 1] - 1, row i the code 2 j (a_j't <= b_j) or 2 j + 1 (a_j't >= b_j); row i's
+ * neighbours across it nbr[nbr_first[i] .. nbr_first[i + 1] - 1] (none on the boundary of Theta_f).
+ *
+ * The walk from p0 in region r to theta follows the segment p(t) = p0 + t (theta - p0): in region r the
+ * rows violated at theta by more than the margin are the ones the segment leaves r through, the first
+ * at t_i = -v_i(p0) / (v_i(theta) - v_i(p0)); none violated means theta is in r. Across that row it goes
+ * to the neighbour the crossing point p(t_i) violates least. A convex region meets a segment in one
+ * interval, so a walk inside a convex cell visits only regions that meet the cell, each at most once
+ * (the step cap is for rounding); past the cap every region is searched. The build asks each walk which
+ * coordinates its crossings are due to (blame), to halve cells where that removes the most.
+ *
+ * The descent: a k-d tree whose node c halves its cell [lo, hi] at the middle of coordinate node_dim[c];
+ * a child c >= 0 is a node, c < 0 the leaf -(c + 1), whose walk starts in leaf_region from the cell's
+ * centre (leaf_start < 0) or from start_point[leaf_start] (a cell whose centre is outside Theta_f).
  *
  * The library is loaded with ctypes; the module init only makes it importable.
  */
@@ -14,184 +22,155 @@
 #include <Python.h>
 #include <math.h>
 #include <stdlib.h>
-#include <string.h>
 
 #include "locate.h"
 
-#define START_SLACK 1e-9         /* a start point may be off a row by this (rounding of a blend) */
-#define FEASIBLE 1e-8            /* an optimum must hold every row to this */
-
-int side_lps(int count, int n, const double *a, const int *sense, const int64_t *region,
-             const int64_t *offsets, const double *G, const double *h, const double *A, const double *b,
-             int width, const int64_t *codes, const int *ncut, double *x, double *value, int *status)
+static double row_value(int n, const double *A, const double *b, int64_t code, const double *x)
 {
-    int most = 0, done = 0;
-    for (int k = 0; k < count; k++) {
-        const int64_t r = region[k];
-        const int m = (int)(offsets[r + 1] - offsets[r]) + ncut[k];
-        most = m > most ? m : most;
+    const int64_t j = code >> 1;
+    const double *a = A + (size_t)j * n;
+    double s = -b[j];
+    for (int l = 0; l < n; l++) s += a[l] * x[l];
+    return (code & 1) ? -s : s;
+}
+
+static double worst_row(int n, const double *A, const double *b, const int64_t *code, const int64_t *first,
+                        int64_t r, const double *x)
+{
+    double worst = -INFINITY;
+    for (int64_t i = first[r]; i < first[r + 1]; i++) {
+        const double v = row_value(n, A, b, code[i], x);
+        worst = v > worst ? v : worst;
     }
-    double *M = malloc(((size_t)most * (n + 2) + n) * sizeof(double));
-    if (M == NULL) return -1;
-    double *rhs = M + (size_t)most * n, *y = rhs + most, *c = y + most;
-    for (int k = 0; k < count; k++) {
-        const int64_t r = region[k], first = offsets[r];
-        const int own = (int)(offsets[r + 1] - first), m = own + ncut[k];
-        double *xk = x + (size_t)k * n;
-        memcpy(M, G + (size_t)first * n, (size_t)own * n * sizeof(double));
-        memcpy(rhs, h + first, (size_t)own * sizeof(double));
-        for (int i = 0; i < ncut[k]; i++) {
-            const int64_t code = codes[(size_t)k * width + i], j = code >> 1;
-            const double sign = (code & 1) ? -1.0 : 1.0;
-            for (int l = 0; l < n; l++) M[(size_t)(own + i) * n + l] = sign * A[(size_t)j * n + l];
-            rhs[own + i] = sign * b[j];
+    return worst;
+}
+
+/* Every region searched: the one theta violates least. */
+static int64_t search(int n, const double *theta, const double *A, const double *b, const int64_t *code,
+                      const int64_t *first, int64_t n_regions, double margin, int *status)
+{
+    int64_t best = 0;
+    double least = INFINITY;
+    for (int64_t r = 0; r < n_regions; r++) {
+        const double v = worst_row(n, A, b, code, first, r, theta);
+        if (v < least) least = v, best = r;
+    }
+    *status = least <= margin ? WALK_INSIDE : WALK_OUTSIDE;
+    return best;
+}
+
+/* Adds to blame[l] the share of coordinate l in crossing row i on the way p0 -> theta: |a_l d_l| / sum |a d|. */
+static void add_blame(int n, const double *A, int64_t code, const double *theta, const double *p0, double *blame)
+{
+    const double *a = A + (size_t)(code >> 1) * n;
+    double sum = 0.0;
+    for (int l = 0; l < n; l++) sum += fabs(a[l] * (theta[l] - p0[l]));
+    if (sum > 0.0)
+        for (int l = 0; l < n; l++) blame[l] += fabs(a[l] * (theta[l] - p0[l])) / sum;
+}
+
+static int64_t walk(int n, const double *theta, const double *p0, int64_t r, const double *A, const double *b,
+                    const int64_t *code, const int64_t *first, const int64_t *nbr_first, const int64_t *nbr,
+                    int64_t n_regions, double margin, int max_steps, double *x, double *blame, int *status,
+                    int *steps)
+{
+    for (int step = 1; step <= max_steps; step++) {
+        int64_t out = -1;
+        double t_out = INFINITY;
+        for (int64_t i = first[r]; i < first[r + 1]; i++) {
+            const double v1 = row_value(n, A, b, code[i], theta);
+            if (v1 <= margin) continue;
+            const double v0 = row_value(n, A, b, code[i], p0);
+            const double t = v0 < 0.0 ? -v0 / (v1 - v0) : 0.0;
+            if (t < t_out) t_out = t, out = i;
         }
-        double worst = 0.0;
-        for (int i = 0; i < m; i++) {
-            double s = -rhs[i];
-            for (int l = 0; l < n; l++) s += M[(size_t)i * n + l] * xk[l];
-            worst = s > worst ? s : worst;
+        if (out < 0) {
+            *status = WALK_INSIDE, *steps = step;
+            return r;
         }
-        if (worst > START_SLACK) {
-            status[k] = SIDE_START;
+        const int64_t k0 = nbr_first[out], k1 = nbr_first[out + 1];
+        if (blame != NULL && k0 != k1) add_blame(n, A, code[out], theta, p0, blame);
+        if (k0 == k1) {
+            *status = WALK_OUTSIDE, *steps = step;
+            return r;
+        }
+        if (k1 - k0 == 1) {
+            r = nbr[k0];
             continue;
         }
-        for (int l = 0; l < n; l++) c[l] = sense[k] * a[l];
-        int lp = lp_max(m, n, M, rhs, c, xk, y, 50 * (m + n), INFINITY);
-        worst = 0.0;
-        for (int i = 0; i < m && lp == 0; i++) {
-            double s = -rhs[i];
-            for (int l = 0; l < n; l++) s += M[(size_t)i * n + l] * xk[l];
-            worst = s > worst ? s : worst;
+        for (int l = 0; l < n; l++) x[l] = p0[l] + t_out * (theta[l] - p0[l]);
+        double least = INFINITY;
+        for (int64_t k = k0; k < k1; k++) {
+            const double v = worst_row(n, A, b, code, first, nbr[k], x);
+            if (v < least) least = v, r = nbr[k];
         }
-        if (lp != 0 || worst > FEASIBLE) {
-            status[k] = SIDE_FAILED;
+    }
+    *steps = WALK_SEARCHED;
+    return search(n, theta, A, b, code, first, n_regions, margin, status);
+}
+
+static int all_finite(int n, const double *x)
+{
+    for (int l = 0; l < n; l++)
+        if (!isfinite(x[l])) return 0;
+    return 1;
+}
+
+int walk_batch(int count, int n, const double *theta, const double *start, const int64_t *start_region,
+               const double *A, const double *b, const int64_t *code, const int64_t *first,
+               const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
+               int64_t *region, int *status, int *steps, double *blame)
+{
+    double *x = malloc((size_t)n * sizeof(double));
+    if (x == NULL) return -1;
+    for (int k = 0; k < count; k++) {
+        const double *th = theta + (size_t)k * n;
+        if (!all_finite(n, th)) {
+            region[k] = start_region[k], status[k] = WALK_INVALID, steps[k] = 0;
             continue;
         }
-        double v = 0.0;
-        for (int l = 0; l < n; l++) v += a[l] * xk[l];
-        value[k] = v;
-        status[k] = SIDE_OPTIMAL;
-        done++;
+        region[k] = walk(n, th, start + (size_t)k * n, start_region[k], A, b, code, first, nbr_first, nbr,
+                         n_regions, margin, max_steps, x, blame == NULL ? NULL : blame + (size_t)k * n, status + k,
+                         steps + k);
     }
-    free(M);
-    return done;
+    free(x);
+    return 0;
 }
 
-/* The part of region S[i] in the cell (rows and cuts) into M, rhs; returns its number of rows. */
-static int part_rows(int n, int64_t r, const int64_t *offsets, const double *G, const double *h,
-                     const double *A, const double *b, const int64_t *codes, int ncut, double *M, double *rhs)
+int locate_batch(int count, int n, const double *theta, const double *box_lo, const double *box_hi,
+                 const int64_t *node_dim, const int64_t *node_left, const int64_t *node_right, int64_t root,
+                 const int64_t *leaf_region, const int64_t *leaf_start, const double *start_point,
+                 const double *A, const double *b, const int64_t *code, const int64_t *first,
+                 const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
+                 int64_t *region, int *status, int *steps)
 {
-    const int64_t first = offsets[r];
-    const int own = (int)(offsets[r + 1] - first);
-    memcpy(M, G + (size_t)first * n, (size_t)own * n * sizeof(double));
-    memcpy(rhs, h + first, (size_t)own * sizeof(double));
-    for (int i = 0; i < ncut; i++) {
-        const int64_t code = codes[i], j = code >> 1;
-        const double sign = (code & 1) ? -1.0 : 1.0;
-        for (int l = 0; l < n; l++) M[(size_t)(own + i) * n + l] = sign * A[(size_t)j * n + l];
-        rhs[own + i] = sign * b[j];
-    }
-    return own + ncut;
-}
-
-/* Does the part (M, rhs: m rows) reach beyond sense a't > sense b + margin? From x (a point of it, copied).
- * 1 yes, 0 no, -1 undecided (a start off a row, an LP that ended otherwise: the caller counts it as yes). */
-static int beyond(int m, int n, const double *M, const double *rhs, const double *a, double b, int sense,
-                  double margin, const double *x0, double *x, double *y, double *c)
-{
-    memcpy(x, x0, (size_t)n * sizeof(double));
-    for (int i = 0; i < m; i++) {
-        double s = -rhs[i];
-        for (int l = 0; l < n; l++) s += M[(size_t)i * n + l] * x[l];
-        if (s > START_SLACK) return -1;
-    }
-    for (int l = 0; l < n; l++) c[l] = sense * a[l];
-    const double above = sense * b + margin;
-    int lp = lp_max(m, n, M, rhs, c, x, y, 50 * (m + n), above);
-    double v = 0.0;
-    for (int l = 0; l < n; l++) v += c[l] * x[l];
-    if (lp == 4) return 1;                       /* LP_ABOVE: a point beyond, feasible along the way */
-    if (lp != 0) return -1;
-    return v > above;
-}
-
-/* The exact key of each candidate split J[k] of a node of m regions S (points P, balls in the cell
- * where inball, cuts codes / ncut of width) as place() in build.py decides the sides: keys[4 k ..] =
- * the larger number of laws of the children, the regions on both sides, the larger number of regions,
- * the summed number of laws (law: the regions' labels 0 .. n_laws - 1, by position). A region with the hyperplane as a facet (plane, side of its rows) is on its
- * side; a ball in the cell that crosses it, on both; else its point's side, and the other by an LP
- * stopped once the part reaches beyond (an undecided LP counts as beyond: conservative), none for a side
- * the region's bounding box (lo, hi: regions x n) does not reach. Returns 0,
- * or -1 out of memory. */
-int score_splits(int count, int n, const int64_t *J, const double *A, const double *b, int m,
-                 const int64_t *S, const double *P, const unsigned char *inball, int width, const int64_t *codes,
-                 const int *ncut, const int64_t *offsets, const double *G, const double *h,
-                 const int64_t *plane, const signed char *side, const double *centres, const double *radii,
-                 const int64_t *law, int n_laws, const double *lo, const double *hi, double margin, int64_t *keys)
-{
-    int most = 0;
-    for (int i = 0; i < m; i++) {
-        const int rows = (int)(offsets[S[i] + 1] - offsets[S[i]]) + ncut[i];
-        most = rows > most ? rows : most;
-    }
-    double *M = malloc(((size_t)most * (n + 2) + 2 * (size_t)n) * sizeof(double));
-    int *seen = calloc((size_t)n_laws, sizeof(int));
-    if (M == NULL || seen == NULL) {
-        free(M), free(seen);
-        return -1;
-    }
-    double *rhs = M + (size_t)most * n, *y = rhs + most, *c = y + most, *x = c + n;
+    double *x = malloc((size_t)3 * n * sizeof(double));
+    if (x == NULL) return -1;
+    double *lo = x + n, *hi = lo + n;
     for (int k = 0; k < count; k++) {
-        const int64_t j = J[k];
-        const double *a = A + (size_t)j * n;
-        const double bj = b[j];
-        int64_t n_left = 0, n_right = 0, both = 0, laws_left = 0, laws_right = 0;
-        for (int i = 0; i < m; i++) {
-            const int64_t r = S[i];
-            int left = 0, right = 0, known = 0;
-            for (int64_t q = offsets[r]; q < offsets[r + 1]; q++) {
-                if (plane[q] == j && side[q] != 0) {
-                    known = 1;
-                    left = side[q] > 0, right = side[q] < 0;
-                    break;
-                }
-            }
-            if (!known) {
-                const double *p = P + (size_t)i * n, *ctr = centres + (size_t)r * n;
-                double d = -bj, dc = -bj;
-                for (int l = 0; l < n; l++) d += a[l] * p[l], dc += a[l] * ctr[l];
-                if (inball[i] && fabs(dc) < radii[r] - margin) {
-                    left = right = 1;
-                } else {
-                    /* the region's box bounds a't: no LP for a side it cannot reach */
-                    double top = -bj, bottom = -bj;
-                    for (int l = 0; l < n; l++) {
-                        const double u = a[l] * lo[(size_t)r * n + l], v = a[l] * hi[(size_t)r * n + l];
-                        top += u > v ? u : v, bottom += u < v ? u : v;
-                    }
-                    left = d < -margin, right = d > margin;
-                    const int rows = (!right && top > margin) || (!left && bottom < -margin)
-                        ? part_rows(n, r, offsets, G, h, A, b, codes + (size_t)i * width, ncut[i], M, rhs) : 0;
-                    if (!right && top > margin) right = beyond(rows, n, M, rhs, a, bj, 1, margin, p, x, y, c) != 0;
-                    if (!left && bottom < -margin) left = beyond(rows, n, M, rhs, a, bj, -1, margin, p, x, y, c) != 0;
-                    if (!left && !right) left = 1;
-                }
-            }
-            n_left += left, n_right += right, both += left && right;
-            /* laws: seen[l] bit 1 on the left, bit 2 on the right, for this candidate (reset below) */
-            const int64_t l = law[i];
-            if (left && !(seen[l] & 1)) seen[l] |= 1, laws_left++;
-            if (right && !(seen[l] & 2)) seen[l] |= 2, laws_right++;
+        const double *th = theta + (size_t)k * n;
+        if (!all_finite(n, th)) {
+            region[k] = 0, status[k] = WALK_INVALID, steps[k] = 0;
+            continue;
         }
-        for (int i = 0; i < m; i++) seen[law[i]] = 0;
-        keys[4 * k] = laws_left > laws_right ? laws_left : laws_right;
-        keys[4 * k + 1] = both;
-        keys[4 * k + 2] = n_left > n_right ? n_left : n_right;
-        keys[4 * k + 3] = laws_left + laws_right;
-        if (n_left >= m || n_right >= m) keys[4 * k] = INT64_MAX;    /* no progress: never taken */
+        for (int l = 0; l < n; l++) lo[l] = box_lo[l], hi[l] = box_hi[l];
+        int64_t c = root;
+        while (c >= 0) {
+            const int64_t d = node_dim[c];
+            const double mid = 0.5 * (lo[d] + hi[d]);
+            if (th[d] <= mid) hi[d] = mid, c = node_left[c];
+            else lo[d] = mid, c = node_right[c];
+        }
+        const int64_t leaf = -(c + 1), r = leaf_region[leaf];
+        const double *p0 = start_point + (size_t)(leaf_start[leaf] < 0 ? 0 : leaf_start[leaf]) * n;
+        if (leaf_start[leaf] < 0) {
+            for (int l = 0; l < n; l++) lo[l] = 0.5 * (lo[l] + hi[l]);
+            p0 = lo;
+        }
+        region[k] = walk(n, th, p0, r, A, b, code, first, nbr_first, nbr, n_regions, margin, max_steps, x,
+                         NULL, status + k, steps + k);
     }
-    free(M), free(seen);
+    free(x);
     return 0;
 }
 

@@ -1,25 +1,27 @@
-/* The point-location build's compiled part (locate.c), bound with ctypes by empc/locate/lp.py (empc/native.py). */
+/* The point location of large partitions (locate.c), bound with ctypes by empc/locate/kernel.py
+ * (empc/native.py). The walk and the descent are those of the generated C (codegen_templates/c). */
 #ifndef EMPC_LOCATE_H
 #define EMPC_LOCATE_H
 
 #include <stdint.h>
 
-#include "lp.h"                  /* lp_max: the enumerator's LP (empc/mpqp/native/lp.c, compiled in) */
+#define WALK_INSIDE 0            /* theta lies in the end region (every row to the margin) */
+#define WALK_OUTSIDE 1           /* the segment left Theta_f through a facet without neighbours */
+#define WALK_INVALID 2           /* theta not finite */
 
-#define SIDE_OPTIMAL 0           /* value and point decided */
-#define SIDE_START 1             /* the start point is off a row by more than START_SLACK */
-#define SIDE_FAILED 2            /* the LP did not end optimal and feasible: the caller decides */
+/* A walk's counted regions when it ended by the search of every region (the step cap was hit). */
+#define WALK_SEARCHED (-1)
 
+int walk_batch(int count, int n, const double *theta, const double *start, const int64_t *start_region,
+               const double *A, const double *b, const int64_t *code, const int64_t *first,
+               const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
+               int64_t *region, int *status, int *steps, double *blame);
 
-int side_lps(int count, int n, const double *a, const int *sense, const int64_t *region,
-             const int64_t *offsets, const double *G, const double *h, const double *A, const double *b,
-             int width, const int64_t *codes, const int *ncut, double *x, double *value, int *status);
-
-int score_splits(int count, int n, const int64_t *J, const double *A, const double *b, int m,
-                 const int64_t *S, const double *P, const unsigned char *inball, int width, const int64_t *codes,
-                 const int *ncut, const int64_t *offsets, const double *G, const double *h,
-                 const int64_t *plane, const signed char *side, const double *centres, const double *radii,
-                 const int64_t *law, int n_laws, const double *lo, const double *hi, double margin,
-                 int64_t *keys);
+int locate_batch(int count, int n, const double *theta, const double *box_lo, const double *box_hi,
+                 const int64_t *node_dim, const int64_t *node_left, const int64_t *node_right, int64_t root,
+                 const int64_t *leaf_region, const int64_t *leaf_start, const double *start_point,
+                 const double *A, const double *b, const int64_t *code, const int64_t *first,
+                 const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
+                 int64_t *region, int *status, int *steps);
 
 #endif
