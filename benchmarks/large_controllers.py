@@ -10,9 +10,10 @@ Cases: ``cartpoleNU`` (examples/cartpole_2n.toml with mpc.control_horizon = NU),
 (examples/quadtank.toml, 9 parameters), ``popIII`` (pop_mpqp1_III of benchmarks/data/pop_mpqp1.json, u0 =
 z_1 unbounded). Each stage runs in a forked child, stopped after its timeout: the enumeration
 (``solve_mpqp(jobs=N)``), the walk's build (``build_locator``), today's tree (``build_tree(jobs=N)``,
-``--old-timeout``) and, for the spec cases, the whole ``empc compile`` (enumeration, coverage certificate,
-point location, code generation; codegen.max_table_bytes raised to 1 GB, codegen.point_location =
-"walk"). Times are wall clock.
+``--old-timeout``) and the whole compile: for the spec cases ``empc compile`` (enumeration, coverage
+certificate, point location, code generation; codegen.max_table_bytes raised to 1 GB,
+codegen.point_location = "walk"), for the POP problems (no spec, so no code generation) the enumeration,
+the coverage certificate and the point location, with the certificate's verdict. Times are wall clock.
 
 Evaluation, over ``--evaluations`` distinct theta drawn uniformly in the box: ``steps`` are the regions a
 walk visits (mean / max); ``C ns`` is the generated C's ``<name>_evaluate`` (cc -O2, the mean of 5
@@ -77,6 +78,23 @@ def _enumerate(case, jobs, out):
     with open(out, "wb") as f:
         pickle.dump((name, partition, maps), f)
     return {"time": elapsed, "regions": len(partition)}
+
+
+def _pipeline(case, jobs):
+    """A POP problem's compile without a spec: enumeration, coverage certificate, point location."""
+    import empc
+    from empc.blas import one_blas_thread
+    from empc.locate import build_locator
+    from empc.mpqp.coverage import certify_coverage
+
+    _, p, *maps = problem_of(case)
+    with one_blas_thread():
+        start = time.perf_counter()
+        partition = empc.solve_mpqp(p, jobs=jobs)
+        coverage = certify_coverage(partition, jobs=jobs)
+        build_locator(partition, *maps)
+        elapsed = time.perf_counter() - start
+    return {"time": elapsed, "coverage": coverage["coverage"]}
 
 
 def _compile(case, out_dir):
@@ -329,6 +347,9 @@ def main(argv=None):
                         ns, cc_time = generated_c_time(done["folder"], done["name"], lb, ub, args.evaluations, work)
                     else:
                         compiled, ns = status, None
+                else:
+                    status, done = run(_pipeline, (case, args.jobs), args.timeout)
+                    compiled = f"{done['time']:.1f} ({done['coverage']})" if status == "ok" else status
                 c_ns = "" if ns is None else (f"{ns:.0f}" if case.startswith(("cartpole", "quadtank"))
                                               else f"{ns:.0f} (kernel)")
                 walk = (f"{built['time']:.1f} | {compiled} | {locator.n_leaves} | {locator.depth} | {locator.n_planes} | "

@@ -225,7 +225,7 @@ def test_compiled_walk_is_the_python_walk(case):
     region, status, steps = case.tree.locate_many(thetas)
     for theta, r, st in zip(thetas, region, status):
         assert case.tree.locate(theta) == (r, st)
-    assert np.all(steps != 0)
+    assert np.any(steps > 0) and np.all(steps >= -1)
 
 
 def test_each_leaf_starts_in_a_region_that_holds_its_start(case):
@@ -246,10 +246,16 @@ def test_each_leaf_starts_in_a_region_that_holds_its_start(case):
         visit(tree.node_right[c], l2, hi)
     visit(tree.root, lo[0], hi[0])
     assert sorted(cells) == list(range(tree.n_leaves))
+    rng = np.random.default_rng(19)
+    inside = 0
     for leaf, (lo, hi) in cells.items():
         k = tree.leaf_start[leaf]
         p0 = 0.5 * (lo + hi) if k < 0 else tree.start_point[k]
         assert case.partition.violations(p0)[tree.leaf_region[leaf]] <= empc.tolerances.LOCATE
+        if k == -2 and inside < 200:          # a cell that lies in its region: its corners do too
+            inside += 1
+            corner = np.where(rng.random(len(lo)) < 0.5, lo, hi)
+            assert case.partition.violations(corner)[tree.leaf_region[leaf]] <= empc.tolerances.LOCATE
 
 
 def test_a_capped_walk_searches_every_region(case):
@@ -261,7 +267,7 @@ def test_a_capped_walk_searches_every_region(case):
     for theta, r, st in zip(thetas, region, status):
         if st == 0:
             assert case.partition.violations(theta)[r] <= empc.tolerances.LOCATE
-    assert np.any(steps == -1) or np.all(steps == 1)
+    assert np.any(steps == -1) or np.all(steps <= 1)
 
 
 # -- structure and options ---------------------------------------------------------------------------

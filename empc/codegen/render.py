@@ -332,7 +332,7 @@ def _c_tables(tree, kf, real) -> dict:
 def _c_walk_tables(w, rows, ints, number) -> dict:
     n = w.n_theta
     # the largest offset formed in the evaluator's index type: a hyperplane's or law's row, a table's index
-    offsets = max(w.n_planes * n, w.n_laws * w.nu * n + n, len(w.start_point) * n, 2 * w.n_planes, len(w.nbr),
+    offsets = max(w.n_planes * (n + 1), w.n_laws * w.nu * n + n, len(w.start_point) * n, 2 * w.n_planes, len(w.nbr),
                   w.n_rows + 1, w.n_nodes, w.n_leaves)
     return {
         "box_lo": ", ".join(number(v) for v in w.box_lo),
@@ -343,8 +343,7 @@ def _c_walk_tables(w, rows, ints, number) -> dict:
         "leaf_region": ints(w.leaf_region, 16),
         "leaf_start": ints(w.leaf_start, 16),
         "start_point": rows(w.start_point),
-        "plane_a": rows(w.plane_a),
-        "plane_b": rows(np.asarray(w.plane_b, float).reshape(-1, 1)),
+        "plane": rows(np.hstack([w.plane_a, np.asarray(w.plane_b, float).reshape(-1, 1)])),
         "row_code": [", ".join(str(int(v)) for v in w.row_code[w.region_first[r]:w.region_first[r + 1]])
                      for r in range(w.n_regions)],
         "region_first": ints(w.region_first, 16),

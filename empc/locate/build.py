@@ -22,7 +22,7 @@ from empc import tolerances as tol
 from empc.errors import BudgetError
 from empc.locate import kernel
 from empc.locate.hyperplanes import distinct_hyperplanes
-from empc.locate.model import INSIDE, Locator, table_bytes, walk
+from empc.locate.model import INSIDE, INSIDE_CELL, Locator, table_bytes, walk
 
 #: Points walked to in each new cell to score it ...
 _SAMPLES = 8
@@ -134,7 +134,7 @@ def _score(w, weight, rng, LO, HI, P0, R0, volume):
     due = share + 1e-9 * weight[None, :] * (HI - LO)
     if blame is not None:
         due = due + blame.reshape(m, _SAMPLES, n).sum(axis=1)
-    return key, np.argmax(due, axis=1), int(steps.max(initial=1))
+    return key, np.argmax(due, axis=1), int(steps.max(initial=1)), inside
 
 
 def grow(w, lb, ub, *, tick=None):
@@ -156,8 +156,9 @@ def grow(w, lb, ub, *, tick=None):
             own[i] = len(starts)
             starts.append(w.region_centre[r[i]])
             P0[i] = w.region_centre[r[i]]
-        key, dim, longest = _score(w, weight, rng, LO, HI, P0, r, 0.5 ** depth)
+        key, dim, longest, inside = _score(w, weight, rng, LO, HI, P0, r, 0.5 ** depth)
         key = np.where(depth >= _MAX_DEPTH, 0.0, key)
+        own[inside & (own < 0)] = INSIDE_CELL             # a cell in its region: no walk
         cells.add(LO=LO, HI=HI, P0=P0, R0=r, OWN=own, DEPTH=depth, SLOT=slot, KEY=key, DIM=dim)
         return longest
 
@@ -202,7 +203,7 @@ def grow(w, lb, ub, *, tick=None):
     used = np.unique(cells.OWN[cells.OWN >= 0])                # start points of the leaves, renumbered
     renumber = np.full(len(starts), -1, np.int64)
     renumber[used] = np.arange(len(used))
-    leaf_start = np.full(len(cells.OWN), -1, np.int64)
+    leaf_start = cells.OWN.copy()
     leaf_start[cells.OWN >= 0] = renumber[cells.OWN[cells.OWN >= 0]]
     points = np.array(starts, float).reshape(-1, n)[used]
     return dims, left, right, cells.R0.copy(), leaf_start, points, longest

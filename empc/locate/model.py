@@ -25,6 +25,10 @@ _FLOAT_FIELDS = ("box_lo", "box_hi", "start_point", "plane_a", "plane_b", "law_F
 #: Walk status codes (locate.h): theta in the end region, outside Theta_f, not finite.
 INSIDE, OUTSIDE, INVALID = 0, 1, 2
 
+#: leaf_start of a leaf whose cell lies in its region (to tol.LOCATE): theta in the box there needs no walk.
+#: (-1: the walk starts at the cell's centre; k >= 0: at start_point[k].)
+INSIDE_CELL = -2
+
 
 @dataclass(frozen=True, eq=False)
 class Locator:
@@ -34,7 +38,8 @@ class Locator:
     ``node_dim[c]``; theta goes to ``node_left[c]`` when ``theta[d] <= (lo[d] + hi[d]) / 2``. A child (and
     ``root``) c >= 0 is a node (nodes in pre-order, root 0), c < 0 the leaf -(c + 1). Leaf l's walk starts
     in region ``leaf_region[l]``, from the centre of the leaf's cell if ``leaf_start[l] < 0``, else from
-    ``start_point[leaf_start[l]]`` (a point of the region, for a cell whose centre is outside Theta_f).
+    ``start_point[leaf_start[l]]`` (a point of the region, for a cell whose centre is outside Theta_f);
+    ``leaf_start[l] == -2``: the cell lies in the region, so a theta in the box needs no walk.
 
     The walk tables: hyperplanes ``plane_a[j] @ theta <= plane_b[j]`` (unit normals); region r's rows
     ``row_code[region_first[r]:region_first[r + 1]]``, code 2 j (left of j) or 2 j + 1 (right); row i's
@@ -96,7 +101,7 @@ class Locator:
                 raise ValueError(f"Locator: {name} must rise from 0 to {count}")
         if (np.any(self.row_code < 0) or np.any(self.row_code >= 2 * len(self.plane_b))
                 or np.any(self.nbr < 0) or np.any(self.nbr >= R) or np.any(self.leaf_region < 0)
-                or np.any(self.leaf_region >= R) or np.any(self.leaf_start >= len(self.start_point))
+                or np.any(self.leaf_region >= R) or np.any(self.leaf_start >= len(self.start_point)) or np.any(self.leaf_start < INSIDE_CELL)
                 or np.any(self.region_law < 0) or np.any(self.region_law >= n_laws)):
             raise ValueError("Locator: row codes, neighbours, leaf regions and laws must index their tables")
         if not np.all(self.u_min <= self.u_max) or self.max_steps < 1:
@@ -180,8 +185,9 @@ class Locator:
 
     # -- evaluation --------------------------------------------------------------------------------
 
-    def start(self, theta) -> tuple[np.ndarray, int]:
-        """(p0, region) of the leaf theta reaches: the walk's start point and region."""
+    def start(self, theta) -> tuple[np.ndarray, int, bool]:
+        """(p0, region, done) of the leaf theta reaches: the walk's start point and region, and whether
+        theta is in that region already (its cell lies in the region and theta in the box)."""
         lo, hi = self.box_lo.copy(), self.box_hi.copy()
         c = self.root
         while c >= 0:
@@ -194,7 +200,8 @@ class Locator:
         leaf = -(c + 1)
         r = int(self.leaf_region[leaf])
         k = self.leaf_start[leaf]
-        return (0.5 * (lo + hi) if k < 0 else self.start_point[k].copy()), r
+        done = k == INSIDE_CELL and bool(np.all(theta >= self.box_lo) and np.all(theta <= self.box_hi))
+        return (0.5 * (lo + hi) if k < 0 else self.start_point[k].copy()), r, done
 
     def walk(self, theta, p0, r, margin=tol.LOCATE) -> tuple[int, int, int]:
         """(region, status, steps) of the walk from p0 in region r to theta (:func:`walk`)."""
@@ -206,13 +213,16 @@ class Locator:
         theta = np.asarray(theta, float).reshape(-1)
         if not np.all(np.isfinite(theta)):
             return 0, INVALID
-        p0, r = self.start(theta)
+        p0, r, done = self.start(theta)
+        if done:
+            return r, INSIDE
         r, status, _ = self.walk(theta, p0, r)
         return r, status
 
     def locate_many(self, thetas) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(regions, statuses, steps) at each row of ``thetas``, in the compiled kernel where there is one
-        (steps -1: the walk hit its cap and every region was searched)."""
+        (steps 0: no walk, the leaf's cell lies in the region; -1: the walk hit its cap and every region
+        was searched)."""
         thetas = np.atleast_2d(np.asarray(thetas, float))
         if kernel.AVAILABLE:
             return kernel.locate(self, thetas, tol.LOCATE)
@@ -221,8 +231,8 @@ class Locator:
             if not np.all(np.isfinite(theta)):
                 out[:, i] = (0, INVALID, 0)
                 continue
-            p0, r = self.start(theta)
-            out[:, i] = self.walk(theta, p0, r)
+            p0, r, done = self.start(theta)
+            out[:, i] = (r, INSIDE, 0) if done else self.walk(theta, p0, r)
         return out[0], out[1].astype(np.intc), out[2].astype(np.intc)
 
     def u0(self, theta) -> np.ndarray:

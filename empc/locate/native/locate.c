@@ -14,7 +14,8 @@
  *
  * The descent: a k-d tree whose node c halves its cell [lo, hi] at the middle of coordinate node_dim[c];
  * a child c >= 0 is a node, c < 0 the leaf -(c + 1), whose walk starts in leaf_region from the cell's
- * centre (leaf_start < 0) or from start_point[leaf_start] (a cell whose centre is outside Theta_f).
+ * centre (leaf_start < 0) or from start_point[leaf_start] (a cell whose centre is outside Theta_f); a
+ * leaf_start of INSIDE_CELL marks a cell that lies in its region, where a theta in the box needs no walk.
  *
  * The library is loaded with ctypes; the module init only makes it importable.
  */
@@ -116,6 +117,13 @@ static int all_finite(int n, const double *x)
     return 1;
 }
 
+static int in_box(int n, const double *x, const double *lo, const double *hi)
+{
+    for (int l = 0; l < n; l++)
+        if (x[l] < lo[l] || x[l] > hi[l]) return 0;
+    return 1;
+}
+
 int walk_batch(int count, int n, const double *theta, const double *start, const int64_t *start_region,
                const double *A, const double *b, const int64_t *code, const int64_t *first,
                const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
@@ -162,6 +170,10 @@ int locate_batch(int count, int n, const double *theta, const double *box_lo, co
             else lo[d] = mid, c = node_right[c];
         }
         const int64_t leaf = -(c + 1), r = leaf_region[leaf];
+        if (leaf_start[leaf] == INSIDE_CELL && in_box(n, th, box_lo, box_hi)) {
+            region[k] = r, status[k] = WALK_INSIDE, steps[k] = 0;
+            continue;
+        }
         const double *p0 = start_point + (size_t)(leaf_start[leaf] < 0 ? 0 : leaf_start[leaf]) * n;
         if (leaf_start[leaf] < 0) {
             for (int l = 0; l < n; l++) lo[l] = 0.5 * (lo[l] + hi[l]);

@@ -9,6 +9,9 @@
 #define WALK_OUTSIDE 1           /* the segment left Theta_f through a facet without neighbours */
 #define WALK_INVALID 2           /* theta not finite */
 
+/* leaf_start of a cell that lies in its region (empc/locate/model.py's INSIDE_CELL). */
+#define INSIDE_CELL (-2)
+
 /* A walk's counted regions when it ended by the search of every region (the step cap was hit). */
 #define WALK_SEARCHED (-1)
 
