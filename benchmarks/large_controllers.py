@@ -77,7 +77,7 @@ def _enumerate(case, jobs, out):
         elapsed = time.perf_counter() - start
     with open(out, "wb") as f:
         pickle.dump((name, partition, maps), f)
-    return {"time": elapsed, "regions": len(partition)}
+    return {"time": elapsed, "regions": len(partition), "unresolved": partition.stats.get("unresolved_pieces", 0)}
 
 
 def _pipeline(case, jobs):
@@ -111,7 +111,10 @@ def _compile(case, out_dir):
     spec = spec_from_dict(raw, f"{stem}.toml")
     start = time.perf_counter()
     folder = empc.compile(spec, out_dir, targets=("c",), jobs=2)
-    return {"time": time.perf_counter() - start, "folder": str(folder), "name": spec.name}
+    elapsed = time.perf_counter() - start
+    coverage = json.loads((folder / "manifest.json").read_text())["coverage"]
+    return {"time": elapsed, "folder": str(folder), "name": spec.name,
+            "coverage": coverage if isinstance(coverage, str) else coverage["status"]}
 
 
 GENERATED_HARNESS = r"""
@@ -313,7 +316,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jobs = {args.jobs}, "
           f"timeouts {args.timeout:g} s / {args.old_timeout:g} s")
-    header = ("| controller | n_theta | regions | laws | enum s | walk build s | compile s | leaves | depth | "
+    header = ("| controller | n_theta | regions (unresolved pieces) | laws | enum s | walk build s | compile s | leaves | depth | "
               "hyperplanes | table bytes | info bytes | steps mean / max | C ns | cc s | "
               "today's tree: build s, nodes, depth, bytes, C ns |")
     print(header)
@@ -326,7 +329,7 @@ def main(argv=None):
                 print(f"| {case} | | | | {status} {enum or ''} |" + " |" * 11, flush=True)
                 continue
             with open(work / "partition.pkl", "rb") as f:
-                name, partition, maps = pickle.load(f)
+                name, partition, _ = pickle.load(f)
             problem = partition.problem
             lb, ub = np.asarray(problem.lb, float), np.asarray(problem.ub, float)
             n = len(lb)
@@ -343,7 +346,7 @@ def main(argv=None):
                 if case.startswith(("cartpole", "quadtank")):
                     status, done = run(_compile, (case, work / "out"), args.timeout)
                     if status == "ok":
-                        compiled = f"{done['time']:.1f}"
+                        compiled = f"{done['time']:.1f} ({done['coverage']})"
                         ns, cc_time = generated_c_time(done["folder"], done["name"], lb, ub, args.evaluations, work)
                     else:
                         compiled, ns = status, None
@@ -368,7 +371,7 @@ def main(argv=None):
                     old_cell = f"{status} ({args.old_timeout:g} s)" if status == "timeout" else status
             else:
                 old_cell = "skipped"
-            print(f"| {name} | {n} | {enum['regions']} | {laws} | {enum['time']:.2f} | {walk} | {old_cell} |",
+            print(f"| {name} | {n} | {enum['regions']} ({enum['unresolved']}) | {laws} | {enum['time']:.2f} | {walk} | {old_cell} |",
                   flush=True)
 
 

@@ -330,14 +330,31 @@ def test_progress_is_reported(built, monkeypatch):
 
 # -- compile ----------------------------------------------------------------------------------------
 
-def test_compile_with_the_locator_and_wide_indices_verifies(tmp_path, monkeypatch):
+def test_compile_with_the_walk_and_wide_indices_verifies(tmp_path, monkeypatch):
     # cartpole_2n through build_locator, its C with the wide index types: builds warning-free with
-    # -Wall -Wextra -Werror -pedantic and agrees with the online QP
+    # -Wall -Wextra -Werror -pedantic, agrees with the online QP in Python and C (double and float), and
+    # is the same bytes for 1 and 2 jobs
     monkeypatch.setattr(empc.compiler, "LOCATOR_REGIONS", 0)
     monkeypatch.setattr(empc.codegen.render, "_INT_GUARANTEED", 0)
     spec = empc.load_spec(ROOT / "examples" / "cartpole_2n.toml")
-    folder = empc.compile(spec, tmp_path / "out")
+    folder = empc.compile(spec, tmp_path / "out", jobs=1)
     text = (folder / "cartpole_2n.c").read_text()
-    assert "static const int_least32_t node_left[]" in text and "long cartpole_2n_locate" in text
+    assert "static const int_least32_t kd_node[]" in text and "long cartpole_2n_locate" in text
+    assert json.loads((folder / "manifest.json").read_text())["point_location"]["kind"] == "walk"
     report = verify_controller(folder, samples=300, steps=50)
     assert report["passed"], report
+    again = empc.compile(spec, tmp_path / "again", jobs=2)
+    for path in folder.iterdir():
+        assert (again / path.name).read_bytes() == path.read_bytes(), path.name
+    single = empc.compile(spec, tmp_path / "float", real="float")
+    assert verify_controller(single, samples=300, steps=50)["passed"]
+
+
+def test_point_location_key_chooses(tmp_path):
+    raw = copy.deepcopy(empc.load_spec(ROOT / "examples" / "cartpole_2n.toml").raw)
+    raw.setdefault("codegen", {})["point_location"] = "walk"
+    folder = empc.compile(spec_from_dict(raw, "walk.toml"), tmp_path / "walk", targets=("python",))
+    assert json.loads((folder / "manifest.json").read_text())["point_location"]["kind"] == "walk"
+    raw["codegen"]["point_location"] = "sideways"
+    with pytest.raises(empc.SpecError, match="point_location"):
+        spec_from_dict(raw, "walk.toml")

@@ -289,9 +289,11 @@ def test_infeasible_without_hard_limits_names_the_box(tmp_path, small, monkeypat
 # A real compile killed from outside (SIGINT, SIGKILL) at several moments
 
 
-def cartpole_spec(tmp_path, file, control_horizon):
+def cartpole_spec(tmp_path, file, control_horizon, point_location="auto"):
     text = (EXAMPLES / "cartpole_2n.toml").read_text(encoding="utf-8")
     text = text.replace('name = "cartpole_2n"', 'name = "cp"')
+    assert "[codegen]" not in text
+    text += f'\n[codegen]\npoint_location = "{point_location}"\n'
     text = text.replace("control_horizon = 5 ", f"control_horizon = {control_horizon} ")
     assert 'name = "cp"' in text and f"control_horizon = {control_horizon} " in text
     path = tmp_path / file
@@ -302,10 +304,10 @@ def cartpole_spec(tmp_path, file, control_horizon):
 @pytest.fixture(scope="module")
 def previous(tmp_path_factory):
     """A generated cart-pole controller 'cp' (control horizon 5) and a slow spec of the same name
-    (control horizon 8: its enumeration and tree take minutes)."""
+    (control horizon 8 with the search tree: its enumeration and tree take minutes)."""
     tmp = tmp_path_factory.mktemp("kill")
     fast = cartpole_spec(tmp, "fast.toml", 5)
-    slow = cartpole_spec(tmp, "slow.toml", 8)
+    slow = cartpole_spec(tmp, "slow.toml", 8, point_location="tree")
     out = tmp / "out"
     result = subprocess.run([sys.executable, "-m", "empc", "compile", str(fast), "-o", str(out)],
                             capture_output=True, text=True, check=False)

@@ -104,6 +104,10 @@ def _info(args) -> int:
 
 
 def _tree_text(m):
+    where = m.get("point_location", {"kind": "tree"})
+    if where["kind"] == "walk":
+        return (f"a walk over {where['hyperplanes']} hyperplanes from {where['leaves']} k-d leaves "
+                f"(depth {m['depth']})")
     lattices = m.get("lattice_leaves", 0)
     return f"tree depth {m['depth']} ({m['nodes']} nodes{f', {lattices} lattice leaves' if lattices else ''})"
 

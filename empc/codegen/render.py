@@ -333,15 +333,12 @@ def _c_walk_tables(w, rows, ints, number) -> dict:
     n = w.n_theta
     # the largest offset formed in the evaluator's index type: a hyperplane's or law's row, a table's index
     offsets = max(w.n_planes * (n + 1), w.n_laws * w.nu * n + n, len(w.start_point) * n, 2 * w.n_planes, len(w.nbr),
-                  w.n_rows + 1, w.n_nodes, w.n_leaves)
+                  w.n_rows + 1, 3 * w.n_nodes, 2 * w.n_leaves)
     return {
         "box_lo": ", ".join(number(v) for v in w.box_lo),
         "box_hi": ", ".join(number(v) for v in w.box_hi),
-        "node_dim": ints(w.node_dim, 32),
-        "node_left": ints(w.node_left, 16),
-        "node_right": ints(w.node_right, 16),
-        "leaf_region": ints(w.leaf_region, 16),
-        "leaf_start": ints(w.leaf_start, 16),
+        "kd_node": ints(np.stack([w.node_dim, w.node_left, w.node_right], axis=1).reshape(-1), 15),
+        "kd_leaf": ints(np.stack([w.leaf_region, w.leaf_start], axis=1).reshape(-1), 16),
         "start_point": rows(w.start_point),
         "plane": rows(np.hstack([w.plane_a, np.asarray(w.plane_b, float).reshape(-1, 1)])),
         "row_code": [", ".join(str(int(v)) for v in w.row_code[w.region_first[r]:w.region_first[r + 1]])

@@ -52,8 +52,8 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
     real_size : int
         Bytes of one real in the C tables (8 double, 4 float), for the budget.
     progress : callable or True, optional
-        Called at each level of the tree, at most once a second, with a dict (nodes, leaves, elapsed);
-        True prints a line to stderr.
+        Called as the tree grows, at most once a second, with a dict (nodes, leaves, elapsed, and done /
+        total: the leaves of the most the tree will have); True prints a line to stderr.
     jobs : int
         Accepted for the API of :func:`empc.tree.build_tree`; the build runs in this process (it is a few
         walks of microseconds per leaf).
@@ -89,7 +89,7 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
         progress = _print_progress
     started = last = time.perf_counter()
 
-    def tick(nodes, leaves):
+    def tick(nodes, leaves, most):
         nonlocal last
         now = time.perf_counter()
         if max_seconds is not None and now - started > max_seconds:
@@ -97,6 +97,6 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
                               f"({nodes} nodes so far); raise it or shrink the parameter box")
         if progress is not None and now - last > 1.0:
             last = now
-            progress({"nodes": nodes, "leaves": leaves, "elapsed": now - started})
+            progress({"nodes": nodes, "leaves": leaves, "done": leaves, "total": most, "elapsed": now - started})
 
     return locator(partition, laws, u_min, u_max, max_table_bytes=max_table_bytes, real_size=real_size, tick=tick)

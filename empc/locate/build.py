@@ -1,19 +1,20 @@
 """The build of a :class:`~empc.locate.model.Locator`: the walk tables from the partition, then the k-d
-tree of start points refined where sampled walks are long.
+tree of start points, grown best first where walks are long.
 
-The tree grows breadth first. A cell's walk starts at its centre, in the region that holds it (found by
-walking there from the parent's start); a cell whose centre is outside Theta_f starts from the centre of
-the region where that walk left Theta_f. ``_SAMPLES`` points drawn in the cell (a generator seeded once,
-so the tree is the same on every run) are walked to from the start; a cell whose longest such walk
-crosses more than ``_TARGET_STEPS`` regions is halved, along the coordinate its sampled crossings are most
-due to (a crossing's share of coordinate l: |a_l d_l| / sum |a d|, a the facet's normal, d the walk's
-direction), until the tree has ``_LEAVES_PER_REGION`` leaves per region. A walk
-is exact from any start, so the samples only shape the tree's speed, never its answers.
+A cell's walk starts at its centre, in the region that holds it (found by walking there from the parent's
+start); a cell whose centre is outside Theta_f starts from the centre of the region where that walk left
+Theta_f. A cell that lies in its start region (every row's maximum over the box, in closed form) is
+final: a theta there is in that region. Any other is scored by ``_SAMPLES`` walks from its start to
+points drawn in it (one generator seeded once, so the tree is the same on every run): its volume times
+the mean regions they visit times its start region's rows (what a theta there costs). The cells of the
+highest scores are halved, ``_BATCH`` or more at a time, along the coordinate their sampled crossings are most due to (a
+crossing's share of coordinate l: |a_l d_l| / sum |a d|, a the facet's normal, d the walk's direction),
+until the tree has ``_LEAVES_PER_REGION`` leaves per region. A walk is exact from any start, so the
+samples only shape the tree's speed, never its answers.
 """
 
 from __future__ import annotations
 
-import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -26,9 +27,6 @@ from empc.locate.model import INSIDE, INSIDE_CELL, Locator, table_bytes, walk
 
 #: Points walked to in each new cell to score it ...
 _SAMPLES = 8
-
-#: ... the least mean of regions beyond the first a cell not inside its start region is scored with ...
-_UNSURE = 0.05
 
 #: ... the tree grows while it has fewer leaves than this many per region (and at least _MIN_LEAVES) ...
 _LEAVES_PER_REGION = 4
@@ -120,17 +118,18 @@ class _Cells:
 
 
 def _score(w, weight, rng, LO, HI, P0, R0, volume):
-    """(priority, split coordinate, longest sampled walk) of new cells: a cell inside its start region
-    never needs a split (priority 0); another's priority is its volume times its sampled walks' mean
-    regions beyond the first (at least _UNSURE), its coordinate the one its crossings are most due to."""
+    """(priority, split coordinate, longest sampled walk, inside its start region) of new cells: a cell
+    inside its start region never needs a split (priority 0); another's priority is the rows a theta there
+    costs, its volume times its sampled walks' mean regions times its start region's rows; its
+    coordinate the one its crossings are most due to."""
     m, n = LO.shape
     inside, share = _inside_start(w, R0, LO, HI)
     X = LO[:, None, :] + (HI - LO)[:, None, :] * rng.random((m, _SAMPLES, n))
     _, _, steps, blame = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0), np.repeat(R0, _SAMPLES),
                                blame=True)
     steps = np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES)
-    extra = np.maximum(steps.mean(axis=1) - 1.0, _UNSURE)
-    key = np.where(inside, 0.0, volume * extra)
+    # a walk reads about the start region's rows for each region it visits
+    key = np.where(inside, 0.0, volume * steps.mean(axis=1) * np.diff(w.region_first)[R0])
     due = share + 1e-9 * weight[None, :] * (HI - LO)
     if blame is not None:
         due = due + blame.reshape(m, _SAMPLES, n).sum(axis=1)
@@ -192,7 +191,7 @@ def grow(w, lb, ub, *, tick=None):
         longest = max(longest, place(LO2, HI2, r, status, np.concatenate([depth, depth]),
                                      np.concatenate([2 * nodes, 2 * nodes + 1])))
         if tick is not None:
-            tick(len(dims), len(cells.KEY))
+            tick(len(dims), len(cells.KEY), max_leaves)
     # the leaves, numbered in the order of the cells
     for leaf, slot in enumerate(cells.SLOT):
         if slot >= 0:
@@ -241,10 +240,10 @@ def locator(partition, laws, u_min, u_max, *, max_table_bytes=None, real_size=8,
                 raise BudgetError(f"point location would need {size} bytes > max_table_bytes = {max_table_bytes}; "
                                   f"shrink the parameter box or raise codegen.max_table_bytes")
 
-    def on_level(nodes, leaves):
+    def on_level(nodes, leaves, most):
         check(nodes, leaves)
         if tick is not None:
-            tick(nodes, leaves)
+            tick(nodes, leaves, most)
 
     check(0, 1)
     dims, left, right, leaf_region, leaf_start, start_point, longest = grow(w, lb, ub, tick=on_level)

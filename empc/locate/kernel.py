@@ -52,7 +52,7 @@ def walk(w, theta, start, start_region, margin, max_steps, blame=False):
     count, n = theta.shape
     region, status, steps = np.empty(count, np.int64), np.empty(count, np.intc), np.empty(count, np.intc)
     shares = np.zeros((count, n)) if blame else None
-    kept, walls = _walls(w)
+    _kept, walls = _walls(w)  # _kept holds the contiguous copies alive through the call
     if _LIB.walk_batch(count, n, _p(theta), _p(start), _p(start_region), *walls[:-1], walls[-1], margin,
                        int(max_steps), _p(region), _p(status), _p(steps),
                        None if shares is None else _p(shares)) < 0:
@@ -67,7 +67,7 @@ def locate(w, theta, margin):
     region, status, steps = np.empty(count, np.int64), np.empty(count, np.intc), np.empty(count, np.intc)
     tree = (_reals(w.box_lo), _reals(w.box_hi), _ints(w.node_dim), _ints(w.node_left), _ints(w.node_right))
     leaves = (_ints(w.leaf_region), _ints(w.leaf_start), _reals(w.start_point))
-    kept, walls = _walls(w)
+    _kept, walls = _walls(w)  # _kept holds the contiguous copies alive through the call
     if _LIB.locate_batch(count, n, _p(theta), *map(_p, tree), w.root, *map(_p, leaves), *walls[:-1], walls[-1],
                          margin, int(w.max_steps), _p(region), _p(status), _p(steps)) < 0:
         raise MemoryError("locate_batch: out of memory")
