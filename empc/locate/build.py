@@ -146,14 +146,13 @@ def grow(w, lb, ub, *, tick=None):
     centre = 0.5 * (lb + ub)
     r, status, _ = _walk(w, centre[None], w.region_centre[:1], np.zeros(1, np.int64))
     cells = _Cells(n)
-    starts = []                                   # start points of cells whose centre is outside Theta_f
+    starts = {}                 # region -> its start point's number (cells whose centre is outside Theta_f)
 
     def place(LO, HI, r, status, depth, slot):
         own = np.full(len(r), -1, np.int64)
         P0 = 0.5 * (LO + HI)
         for i in np.flatnonzero(status != INSIDE):
-            own[i] = len(starts)
-            starts.append(w.region_centre[r[i]])
+            own[i] = starts.setdefault(int(r[i]), len(starts))
             P0[i] = w.region_centre[r[i]]
         key, dim, longest, inside = _score(w, weight, rng, LO, HI, P0, r, 0.5 ** depth)
         key = np.where(depth >= _MAX_DEPTH, 0.0, key)
@@ -204,7 +203,8 @@ def grow(w, lb, ub, *, tick=None):
     renumber[used] = np.arange(len(used))
     leaf_start = cells.OWN.copy()
     leaf_start[cells.OWN >= 0] = renumber[cells.OWN[cells.OWN >= 0]]
-    points = np.array(starts, float).reshape(-1, n)[used]
+    by_number = np.array(sorted(starts, key=starts.get), np.int64)
+    points = w.region_centre[by_number].reshape(-1, n)[used]
     return dims, left, right, cells.R0.copy(), leaf_start, points, longest
 
 
