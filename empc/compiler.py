@@ -107,9 +107,8 @@ def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=Fals
                 tree = build_tree(partition, problem.u0_from_z, problem.u0_from_theta, spec.mpc.input_min,
                                   spec.mpc.input_max, max_table_bytes=spec.codegen.max_table_bytes,
                                   progress=clock.stage("tree"), lattice_laws=spec.codegen.lattice_laws, jobs=jobs)
-        clock.stage("code generation")
         files = render(spec, tree, kf, targets=targets, real=real, n_regions=len(partition),
-                       coverage=coverage_entry(coverage))
+                       coverage=coverage_entry(coverage), progress=clock.stage("code generation"))
     return write_folder(files, out_dir, spec.name, force=force)
 
 

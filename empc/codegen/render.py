@@ -44,7 +44,8 @@ _INT_GUARANTEED = 32767
 # Rendering: tree + filter -> {file name: bytes}
 
 
-def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None, coverage=None) -> dict[str, bytes]:
+def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None, coverage=None,
+           progress=None) -> dict[str, bytes]:
     """The generated files (name -> content), ``manifest.json`` included.
 
     Parameters
@@ -60,6 +61,9 @@ def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None, co
         Critical regions of the partition; default ``len(tree.region_law)``.
     coverage : str or dict, optional
         The manifest's ``coverage`` entry (:func:`coverage_entry`); default ``"unchecked"``.
+    progress : callable, optional
+        Called with ``{"files": done, "done": targets done, "total": targets}`` as each target's files
+        are rendered (a large controller's take tens of seconds).
     """
     targets, real = check_targets(targets), check_real(real)
     _check_shapes(spec, tree, kf)
@@ -67,10 +71,12 @@ def render(spec, tree, kf, *, targets=TARGETS, real="double", n_regions=None, co
     context = _common_context(spec, tree, kf, spec_hash)
     env = _environment()
     files = {}
-    if "python" in targets:
-        files.update(_render_target(env, "python", spec.name, {**context, **_python_tables(tree, kf)}))
-    if "c" in targets:
-        files.update(_render_target(env, "c", spec.name, {**context, **_c_tables(tree, kf, real)}))
+    report = progress or (lambda info: None)
+    for done, target in enumerate(targets):
+        report({"files": len(files), "done": done, "total": len(targets)})
+        tables = _python_tables(tree, kf) if target == "python" else _c_tables(tree, kf, real)
+        files.update(_render_target(env, target, spec.name, {**context, **tables}))
+    report({"files": len(files), "done": len(targets), "total": len(targets)})
     for name, content in files.items():
         text = content.decode("utf-8")
         if "{{" in text or "{%" in text:

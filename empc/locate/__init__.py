@@ -97,6 +97,9 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
                               f"({nodes} nodes so far); raise it or shrink the parameter box")
         if progress is not None and now - last > 1.0:
             last = now
-            progress({"nodes": nodes, "leaves": leaves, "done": leaves, "total": most, "elapsed": now - started})
+            counts = {"nodes": nodes, "leaves": leaves, "elapsed": now - started}
+            if leaves >= most // 100:           # an estimate once the growth is under way
+                counts.update(done=leaves, total=most)
+            progress(counts)
 
     return locator(partition, laws, u_min, u_max, max_table_bytes=max_table_bytes, real_size=real_size, tick=tick)

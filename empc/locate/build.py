@@ -246,6 +246,8 @@ def locator(partition, laws, u_min, u_max, *, max_table_bytes=None, real_size=8,
             tick(nodes, leaves, most)
 
     check(0, 1)
+    if tick is not None:
+        tick(0, 0, 0)                           # the tables are built (seconds for 10^5 regions)
     dims, left, right, leaf_region, leaf_start, start_point, longest = grow(w, lb, ub, tick=on_level)
     dims, left, right = preorder(dims, left, right)
     return Locator(box_lo=lb, box_hi=ub, node_dim=dims, node_left=left, node_right=right,
