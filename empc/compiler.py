@@ -23,9 +23,10 @@ from empc.progress import Progress
 
 #: With ``codegen.point_location = "auto"``, partitions of more regions than this are located by the walk
 #: (:func:`empc.locate.build_locator`: built in about a second per 5,000 regions), smaller ones by the tree
-#: (:func:`empc.tree.build_tree`: a walk of a few comparisons, but its build takes minutes from a few hundred
-#: regions in 7-9 parameters; docs/performance.md).
-LOCATOR_REGIONS = 500
+#: (:func:`empc.tree.build_tree`: tens of nanoseconds an evaluation, but its build takes minutes from a few
+#: hundred regions in 7-9 parameters: the quadruple tank at Nu = 2, 351 regions, more than 60 s against
+#: 0.2 s; docs/performance.md).
+LOCATOR_REGIONS = 200
 
 
 def compile(spec, out_dir, targets=TARGETS, real=None, progress=None, force=False, jobs=1,
