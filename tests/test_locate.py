@@ -77,6 +77,10 @@ def build(name):
     if name.startswith("cartpole"):  # degenerate: saturated laws shared by many regions
         spec, p = cartpole_problem(int(name.split("-")[1]))
         return make_case(p, p.u0_from_z, p.u0_from_theta, spec.mpc.input_min, spec.mpc.input_max)
+    if name == "quadtank-3":         # 3,211 regions in 9 parameters, 2 inputs (examples/quadtank.toml)
+        spec = empc.load_spec(ROOT / "examples" / "quadtank.toml")
+        p = empc.build_mpqp(spec)
+        return make_case(p, p.u0_from_z, p.u0_from_theta, spec.mpc.input_min, spec.mpc.input_max)
     if name == "random-2425":        # 2,425 regions in 3 parameters
         return make_case(random_mpqp(0, 8, 3, 40), np.eye(1, 8), np.zeros((1, 3)), [-0.5], [0.5])
     raise KeyError(name)
@@ -94,7 +98,7 @@ def built():
 
 
 CASES = ["random-3d", "random-2u", "degenerate", "pop_041", "cartpole-6", "cartpole-10",
-         pytest.param("random-2425", marks=pytest.mark.slow)]
+         pytest.param("random-2425", marks=pytest.mark.slow), pytest.param("quadtank-3", marks=pytest.mark.slow)]
 
 
 @pytest.fixture(params=CASES)
