@@ -6,7 +6,7 @@ Run on demand::
     python benchmarks/pop_compile.py [--timeout S] [--jobs N] [--problems 1,5,8,...]
 
 Each problem (benchmarks/data/pop_mpqp1.json, u0 = z_1 unbounded) runs in a forked child: the enumeration
-(``solve_mpqp(jobs=N)``) stopped after ``--timeout`` seconds, then ``certify_coverage(jobs=N)`` and
+(``solve_mpqp(jobs=N, max_regions=10**6)``) stopped after ``--timeout`` seconds, then ``certify_coverage(jobs=N)`` and
 ``build_locator``; wall clock. POP problems have no spec, so no code is generated (code generation is
 measured on the spec cases of benchmarks/large_controllers.py). Prints one row per problem whose
 enumeration finished, then the ratios' quantiles.
@@ -27,6 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 POP_FILE = ROOT / "benchmarks" / "data" / "pop_mpqp1.json"
 
+#: The enumeration's region limit (solve_mpqp's default is 100,000; some POP partitions are larger).
+_MAX_REGIONS = 10**6
+
 
 def _stages(index, jobs, timeout, queue):
     import empc
@@ -38,7 +41,7 @@ def _stages(index, jobs, timeout, queue):
     p = empc.MPQP(H=d["H"], f=d["f"], F=d["F"], A=d["A"], b=d["b"], B=d["B"], lb=d["lb"], ub=d["ub"])
     with one_blas_thread():
         t0 = time.perf_counter()
-        partition = empc.solve_mpqp(p, jobs=jobs)
+        partition = empc.solve_mpqp(p, jobs=jobs, max_regions=_MAX_REGIONS)
         t1 = time.perf_counter()
         queue.put(("enumerated", t1 - t0))
         report = certify_coverage(partition, jobs=jobs)
