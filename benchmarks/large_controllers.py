@@ -147,12 +147,19 @@ int main(int argc, char **argv)
 def generated_c_time(folder, name, lb, ub, count, work):
     """(ns per ``<name>_evaluate`` of the generated C, cc -O2 seconds) over ``count`` theta in the box."""
     folder = Path(folder)
-    c_file, exe, data = work / "main.c", work / "generated", work / "theta.bin"
+    c_file = work / "main.c"
     c_file.write_text(GENERATED_HARNESS % {"name": name, "NAME": name.upper(), "count": count})
+    return _build_and_time([c_file, folder / f"{name}.c", "-I", folder], lb, ub, count, work)
+
+
+def _build_and_time(sources, lb, ub, count, work):
+    """(ns per evaluation or None, cc seconds): the harness built from ``sources`` (cc arguments) with
+    cc -O2 and run on ``count`` theta drawn in the box (seed 0)."""
+    exe, data = work / "harness", work / "theta.bin"
     cc = os.environ.get("CC") or "cc"
     started = time.perf_counter()
-    result = subprocess.run([cc, "-O2", "-std=c99", "-I", str(folder), "-o", str(exe), str(c_file),
-                             str(folder / f"{name}.c"), "-lm"], capture_output=True, text=True, check=False)
+    result = subprocess.run([cc, "-O2", "-std=c99", "-o", str(exe), *map(str, sources), "-lm"], capture_output=True,
+                            text=True, check=False)
     compile_time = time.perf_counter() - started
     if result.returncode != 0:
         return None, compile_time
@@ -289,21 +296,9 @@ def c_time(tree, lb, ub, count, work):
         "node_right": ints(tree.node_right), "law_f": reals(tree.law_F), "law_g": reals(tree.law_g),
         "feas_e": reals(tree.feasible_E), "feas_f": reals(tree.feasible_e),
         "u_min": reals(np.maximum(tree.u_min, -big)), "u_max": reals(np.minimum(tree.u_max, big))}
-    c_file, exe, data = work / "harness.c", work / "harness", work / "theta.bin"
+    c_file = work / "harness.c"
     c_file.write_text(source)
-    cc = os.environ.get("CC") or "cc"
-    started = time.perf_counter()
-    result = subprocess.run([cc, "-O2", "-std=c99", "-o", str(exe), str(c_file), "-lm"], capture_output=True,
-                            text=True, check=False)
-    compile_time = time.perf_counter() - started
-    if result.returncode != 0:
-        return None, compile_time
-    rng = np.random.default_rng(0)
-    (lb + (ub - lb) * rng.random((count, len(lb)))).astype(np.float64).tofile(data)
-    result = subprocess.run([str(exe), str(data)], capture_output=True, text=True, check=False)
-    if result.returncode != 0:
-        return None, compile_time
-    return float(result.stdout.split()[0]), compile_time
+    return _build_and_time([c_file], lb, ub, count, work)
 
 
 def main(argv=None):

@@ -18,14 +18,11 @@ from __future__ import annotations
 
 import sys
 import time
-from types import SimpleNamespace
-
-import numpy as np
 
 from empc.errors import BudgetError
 from empc.locate.build import locator
 from empc.locate.model import Locator
-from empc.tree.laws import merge_laws as _merge_laws
+from empc.tree.laws import first_input_laws
 
 __all__ = ["Locator", "build_locator"]
 
@@ -60,30 +57,9 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
     max_seconds : float, optional
         Raise :class:`~empc.errors.BudgetError` once the build has run this long.
     """
-    regions = partition.regions
-    if not len(regions):
-        raise ValueError("build_locator: the partition has no regions")
     if int(jobs) != jobs or jobs < 1:
         raise ValueError(f"build_locator: jobs must be a positive integer, got {jobs}")
-    problem = partition.problem
-    lb, ub = np.asarray(problem.lb, float), np.asarray(problem.ub, float)
-    n = lb.size
-    Uz = np.atleast_2d(np.asarray(u0_from_z, float))
-    Ut = np.atleast_2d(np.asarray(u0_from_theta, float))
-    K = np.asarray(regions.K, float)
-    nu, n_z = Uz.shape
-    if Ut.shape != (nu, n) or K.shape[1:] != (n_z, n):
-        raise ValueError(f"build_locator: u0_from_z must be (nu, n_z = {K.shape[1]}) and u0_from_theta "
-                         f"(nu, n_theta = {n}); got {Uz.shape} and {Ut.shape}")
-    u_min = np.broadcast_to(np.asarray(u_min, float).reshape(-1), (nu,)).copy()
-    u_max = np.broadcast_to(np.asarray(u_max, float).reshape(-1), (nu,)).copy()
-    if np.any(np.isnan(u_min)) or np.any(np.isnan(u_max)) or np.any(u_min > u_max):
-        raise ValueError(f"build_locator: need u_min <= u_max, got {u_min} and {u_max}")
-    c, s = 0.5 * (ub + lb), 0.5 * (ub - lb)
-    F = np.einsum("ij,rjk->rik", Uz, K) + Ut
-    g = np.asarray(regions.k, float) @ Uz.T
-    label, first = _merge_laws(F, g, c, s)
-    laws = SimpleNamespace(label=label, F=F[first], g=g[first])
+    laws = first_input_laws(partition, u0_from_z, u0_from_theta, u_min, u_max, "build_locator")
 
     if progress is True:
         progress = _print_progress
@@ -102,4 +78,4 @@ def build_locator(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_tabl
                 counts.update(done=leaves, total=most)
             progress(counts)
 
-    return locator(partition, laws, u_min, u_max, max_table_bytes=max_table_bytes, real_size=real_size, tick=tick)
+    return locator(partition, laws, max_table_bytes=max_table_bytes, real_size=real_size, tick=tick)

@@ -113,8 +113,8 @@ class _Cells:
             setattr(self, name, np.concatenate([getattr(self, name), value]))
 
     def take(self, keep):
-        for name in ("LO", "HI", "P0", "R0", "OWN", "DEPTH", "SLOT", "KEY", "DIM"):
-            setattr(self, name, getattr(self, name)[keep])
+        for name, value in vars(self).items():
+            setattr(self, name, value[keep])
 
 
 def _score(w, weight, rng, LO, HI, P0, R0, volume):
@@ -172,8 +172,8 @@ def grow(w, lb, ub, *, tick=None):
         k = len(pick)
         nodes = len(dims) + np.arange(k)
         d = cells.DIM[pick]
-        for i, node, slot in zip(pick, nodes, cells.SLOT[pick]):
-            dims.append(int(cells.DIM[i]))
+        dims.extend(d.tolist())
+        for node, slot in zip(nodes, cells.SLOT[pick]):
             children.append([0, 0])
             if slot >= 0:
                 children[slot >> 1][slot & 1] = int(node)
@@ -226,8 +226,8 @@ def preorder(dims, left, right):
     return dims[order], left, right
 
 
-def locator(partition, laws, u_min, u_max, *, max_table_bytes=None, real_size=8, tick=None) -> Locator:
-    """The :class:`Locator` of a partition whose region r has first-input law ``laws.F[laws.label[r]]``."""
+def locator(partition, laws, *, max_table_bytes=None, real_size=8, tick=None) -> Locator:
+    """The :class:`Locator` of a partition's :class:`~empc.tree.laws.FirstInputLaws`."""
     problem = partition.problem
     lb, ub = np.asarray(problem.lb, float), np.asarray(problem.ub, float)
     w = walk_tables(partition)
@@ -254,5 +254,5 @@ def locator(partition, laws, u_min, u_max, *, max_table_bytes=None, real_size=8,
                    root=0 if len(dims) else -1, leaf_region=leaf_region, leaf_start=leaf_start,
                    start_point=start_point, plane_a=w.plane_a, plane_b=w.plane_b, row_code=w.row_code,
                    region_first=w.region_first, nbr_first=w.nbr_first, nbr=w.nbr, region_law=laws.label,
-                   law_F=laws.F, law_g=laws.g, u_min=u_min, u_max=u_max,
+                   law_F=laws.F, law_g=laws.g, u_min=laws.u_min, u_max=laws.u_max,
                    max_steps=min(w.n_regions, _CAP_FACTOR * longest + _CAP_MARGIN))

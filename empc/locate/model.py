@@ -9,13 +9,14 @@ location is exact, and the status needs no Theta_f test (whose rows number thous
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from empc import tolerances as tol
 from empc.locate import kernel
+from empc.tree.model import LawSizes, freeze_arrays
 
 #: Bytes of one index in the C tables (int32, or int_least32_t in large tables).
 _INDEX_BYTES = 4
@@ -31,7 +32,7 @@ INSIDE_CELL = -2
 
 
 @dataclass(frozen=True, eq=False)
-class Locator:
+class Locator(LawSizes):
     """A k-d tree of start points and the walk tables of a partition's first-input law.
 
     The k-d tree: node c halves its cell (the root's is [box_lo, box_hi]) at the middle of coordinate
@@ -71,14 +72,7 @@ class Locator:
     max_steps: int
 
     def __post_init__(self):
-        for f in fields(self):
-            if f.name in ("root", "max_steps"):
-                object.__setattr__(self, f.name, int(getattr(self, f.name)))
-                continue
-            dtype = float if f.name in _FLOAT_FIELDS else np.int64
-            value = np.array(getattr(self, f.name), dtype=dtype)
-            value.setflags(write=False)
-            object.__setattr__(self, f.name, value)
+        freeze_arrays(self, _FLOAT_FIELDS, ("root", "max_steps"))
         n_laws, nu, n = self.law_F.shape
         R, m, L = len(self.region_law), self.n_nodes, len(self.leaf_region)
         expected = {"box_lo": (n,), "box_hi": (n,), "node_left": (m,), "node_right": (m,), "leaf_start": (L,),
@@ -124,18 +118,6 @@ class Locator:
         return len(self.leaf_region)
 
     @property
-    def n_laws(self) -> int:
-        return len(self.law_g)
-
-    @property
-    def n_theta(self) -> int:
-        return self.law_F.shape[2]
-
-    @property
-    def nu(self) -> int:
-        return self.law_F.shape[1]
-
-    @property
     def n_regions(self) -> int:
         return len(self.region_law)
 
@@ -178,11 +160,6 @@ class Locator:
         regions of the most rows, and the law (the search past the cap is not counted)."""
         return 2 * self.max_steps * self.most_rows * self.n_theta + self.nu * self.n_theta
 
-    def stats(self) -> dict:
-        return {"depth": self.depth, "nodes": self.n_nodes, "leaves": self.n_leaves, "laws": self.n_laws,
-                "regions": self.n_regions, "hyperplanes": self.n_planes, "max_steps": self.max_steps,
-                "table_bytes": self.table_bytes(), "multiply_adds": self.worst_case_multiply_adds()}
-
     # -- evaluation --------------------------------------------------------------------------------
 
     def start(self, theta) -> tuple[np.ndarray, int, bool]:
@@ -210,14 +187,14 @@ class Locator:
     def locate(self, theta) -> tuple[int, int]:
         """(region, status): a region theta is in (status 0), the region where its walk left Theta_f
         (status 1), or (0, 2) for a non-finite theta."""
-        theta = np.asarray(theta, float).reshape(-1)
+        return self._located(np.asarray(theta, float).reshape(-1))[:2]
+
+    def _located(self, theta) -> tuple[int, int, int]:
+        """(region, status, steps) at theta, in Python (:meth:`locate_many`'s steps)."""
         if not np.all(np.isfinite(theta)):
-            return 0, INVALID
+            return 0, INVALID, 0
         p0, r, done = self.start(theta)
-        if done:
-            return r, INSIDE
-        r, status, _ = self.walk(theta, p0, r)
-        return r, status
+        return (r, INSIDE, 0) if done else self.walk(theta, p0, r)
 
     def locate_many(self, thetas) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(regions, statuses, steps) at each row of ``thetas``, in the compiled kernel where there is one
@@ -226,14 +203,8 @@ class Locator:
         thetas = np.atleast_2d(np.asarray(thetas, float))
         if kernel.AVAILABLE:
             return kernel.locate(self, thetas, tol.LOCATE)
-        out = np.zeros((3, len(thetas)), np.int64)
-        for i, theta in enumerate(thetas):
-            if not np.all(np.isfinite(theta)):
-                out[:, i] = (0, INVALID, 0)
-                continue
-            p0, r, done = self.start(theta)
-            out[:, i] = (r, INSIDE, 0) if done else self.walk(theta, p0, r)
-        return out[0], out[1].astype(np.intc), out[2].astype(np.intc)
+        out = np.array([self._located(theta) for theta in thetas], np.int64).reshape(-1, 3)
+        return out[:, 0], out[:, 1].astype(np.intc), out[:, 2].astype(np.intc)
 
     def u0(self, theta) -> np.ndarray:
         """The first input of the region theta is located in, before clipping to the input bounds."""

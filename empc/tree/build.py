@@ -45,7 +45,7 @@ from empc.mpqp.polytope import LPCounter, to_scaled
 from empc.spec import LATTICE_BITS
 from empc.tree.clip import clip, meeting_cell, root_parts
 from empc.tree.lattice import lattice_terms
-from empc.tree.laws import merge_hyperplanes, merge_laws
+from empc.tree.laws import first_input_laws, merge_hyperplanes
 from empc.tree.model import Tree, check_budget
 from empc.tree.nodes import Nodes
 from empc.tree.split import best_split, facet_split, sample_points, spans
@@ -120,29 +120,14 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
     -------
     Tree
     """
+    laws = first_input_laws(partition, u0_from_z, u0_from_theta, u_min, u_max, "build_tree")
     regions = list(partition.regions)
-    if not regions:
-        raise ValueError("build_tree: the partition has no regions")
     problem = partition.problem
     lb, ub = np.asarray(problem.lb, float), np.asarray(problem.ub, float)
     n = lb.size
-    Uz = np.atleast_2d(np.asarray(u0_from_z, float))
-    Ut = np.atleast_2d(np.asarray(u0_from_theta, float))
-    nu, n_z = Uz.shape
-    if Ut.shape != (nu, n) or regions[0].K.shape != (n_z, n):
-        raise ValueError(f"build_tree: u0_from_z must be (nu, n_z = {regions[0].K.shape[0]}) and "
-                         f"u0_from_theta (nu, n_theta = {n}); got {Uz.shape} and {Ut.shape}")
-    u_min = np.broadcast_to(np.asarray(u_min, float).reshape(-1), (nu,)).copy()
-    u_max = np.broadcast_to(np.asarray(u_max, float).reshape(-1), (nu,)).copy()
-    if np.any(np.isnan(u_min)) or np.any(np.isnan(u_max)) or np.any(u_min > u_max):
-        raise ValueError(f"build_tree: need u_min <= u_max, got {u_min} and {u_max}")
+    nu, n_laws = laws.F.shape[1], len(laws.F)
     Ef, ef = (np.asarray(v, float) for v in partition.feasible_set)
-
     c, s = 0.5 * (ub + lb), 0.5 * (ub - lb)
-    F = np.einsum("ij,rjk->rik", Uz, np.stack([r.K for r in regions])) + Ut
-    g = np.stack([r.k for r in regions]) @ Uz.T
-    labels, first = merge_laws(F, g, c, s)
-    n_laws = len(first)
 
     n_bounds = int(np.sum(np.count_nonzero(Ef, axis=1) == 1))
 
@@ -168,13 +153,13 @@ def build_tree(partition, u0_from_z, u0_from_theta, u_min, u_max, *, max_table_b
         raise ValueError(f"build_tree: jobs must be a positive integer, got {jobs}")
     budget(-(-n_laws // lattice_laws) - 1)    # the fewest nodes: leaves of one law, or of lattice_laws laws
     nodes = Nodes(n, n_laws, nu)
-    laws_t = np.concatenate([F[first] * s, (F[first] @ c + g[first])[:, :, None]], axis=2)   # on [t, 1]
+    laws_t = np.concatenate([laws.F * s, (laws.F @ c + laws.g)[:, :, None]], axis=2)   # on [t, 1]
     if n_laws == 1:
         root = -1
     else:
-        root = _Builder(regions, labels, budget, check, c, s, laws_t, lattice_laws).build(nodes, int(jobs))
-    return Tree(**nodes.arrays(c, s), law_F=F[first], law_g=g[first], feasible_E=Ef, feasible_e=ef, u_min=u_min,
-                u_max=u_max, region_law=labels, root=root)
+        root = _Builder(regions, laws.label, budget, check, c, s, laws_t, lattice_laws).build(nodes, int(jobs))
+    return Tree(**nodes.arrays(c, s), law_F=laws.F, law_g=laws.g, feasible_E=Ef, feasible_e=ef, u_min=laws.u_min,
+                u_max=laws.u_max, region_law=laws.label, root=root)
 
 
 class _Builder:

@@ -8,12 +8,51 @@ tolerances of :mod:`empc.tolerances` apply, and pair the close ones with a k-d t
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from empc import tolerances as tol
+
+
+@dataclass(frozen=True, eq=False)
+class FirstInputLaws:
+    """A partition's distinct first-input laws ``u0 = F[l] @ theta + g[l]``, each region's ``label`` l, and
+    the input bounds the evaluation clips to."""
+
+    F: np.ndarray           # (n_laws, nu, n_theta)
+    g: np.ndarray           # (n_laws, nu)
+    label: np.ndarray       # (n_regions,)
+    u_min: np.ndarray       # (nu,)
+    u_max: np.ndarray       # (nu,)
+
+
+def first_input_laws(partition, u0_from_z, u0_from_theta, u_min, u_max, who) -> FirstInputLaws:
+    """The :class:`FirstInputLaws` of a partition, u0 = U_z z + U_theta theta; ValueError (its message
+    starting with ``who``) for an empty partition or maps and bounds of the wrong shape."""
+    regions = partition.regions
+    if not len(regions):
+        raise ValueError(f"{who}: the partition has no regions")
+    lb, ub = np.asarray(partition.problem.lb, float), np.asarray(partition.problem.ub, float)
+    n = lb.size
+    Uz = np.atleast_2d(np.asarray(u0_from_z, float))
+    Ut = np.atleast_2d(np.asarray(u0_from_theta, float))
+    K = np.asarray(regions.K, float)
+    nu, n_z = Uz.shape
+    if Ut.shape != (nu, n) or K.shape[1:] != (n_z, n):
+        raise ValueError(f"{who}: u0_from_z must be (nu, n_z = {K.shape[1]}) and u0_from_theta "
+                         f"(nu, n_theta = {n}); got {Uz.shape} and {Ut.shape}")
+    u_min = np.broadcast_to(np.asarray(u_min, float).reshape(-1), (nu,)).copy()
+    u_max = np.broadcast_to(np.asarray(u_max, float).reshape(-1), (nu,)).copy()
+    if np.any(np.isnan(u_min)) or np.any(np.isnan(u_max)) or np.any(u_min > u_max):
+        raise ValueError(f"{who}: need u_min <= u_max, got {u_min} and {u_max}")
+    F = np.einsum("ij,rjk->rik", Uz, K) + Ut
+    g = np.asarray(regions.k, float) @ Uz.T
+    label, first = merge_laws(F, g, 0.5 * (ub + lb), 0.5 * (ub - lb))
+    return FirstInputLaws(F=F[first], g=g[first], label=label, u_min=u_min, u_max=u_max)
 
 
 def merge_laws(F, g, c, s):

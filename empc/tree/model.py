@@ -19,8 +19,38 @@ _INDEX_BYTES = 4
 _FLOAT_FIELDS = ("node_a", "node_b", "law_F", "law_g", "feasible_E", "feasible_e", "u_min", "u_max")
 
 
+def freeze_arrays(obj, float_fields, scalars=()) -> None:
+    """Each field of the frozen dataclass ``obj`` as a read-only array, float for ``float_fields`` and int64
+    otherwise; the ``scalars`` as ints."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if f.name in scalars:
+            object.__setattr__(obj, f.name, int(value))
+            continue
+        value = np.array(value, dtype=float if f.name in float_fields else np.int64)
+        value.setflags(write=False)
+        object.__setattr__(obj, f.name, value)
+
+
+class LawSizes:
+    """The sizes of the law tables ``law_F`` (n_laws, nu, n_theta) and ``law_g`` of a point-location
+    structure."""
+
+    @property
+    def n_laws(self) -> int:
+        return len(self.law_g)
+
+    @property
+    def n_theta(self) -> int:
+        return self.law_F.shape[2]
+
+    @property
+    def nu(self) -> int:
+        return self.law_F.shape[1]
+
+
 @dataclass(frozen=True, eq=False)
-class Tree:
+class Tree(LawSizes):
     """A binary search tree locating the first-input law of an explicit MPC law.
 
     Node i tests ``node_a[i] @ theta <= node_b[i]`` and continues at ``node_left[i]`` if true,
@@ -72,14 +102,7 @@ class Tree:
     term_mask: np.ndarray = ()
 
     def __post_init__(self):
-        for f in fields(self):
-            if f.name == "root":
-                continue
-            dtype = float if f.name in _FLOAT_FIELDS else np.int64
-            value = np.array(getattr(self, f.name), dtype=dtype)
-            value.setflags(write=False)
-            object.__setattr__(self, f.name, value)
-        object.__setattr__(self, "root", int(self.root))
+        freeze_arrays(self, _FLOAT_FIELDS, ("root",))
         if self.law_F.ndim != 3 or len(self.law_F) < 1:
             raise ValueError(f"Tree: law_F must be (n_laws >= 1, nu, n_theta), got shape {self.law_F.shape}")
         n_laws, nu, n_theta = self.law_F.shape
@@ -126,18 +149,6 @@ class Tree:
     @property
     def n_nodes(self) -> int:
         return len(self.node_b)
-
-    @property
-    def n_laws(self) -> int:
-        return len(self.law_g)
-
-    @property
-    def n_theta(self) -> int:
-        return self.law_F.shape[2]
-
-    @property
-    def nu(self) -> int:
-        return self.law_F.shape[1]
 
     @property
     def n_lattices(self) -> int:
