@@ -62,7 +62,10 @@ COVER_SLACK = LOCATE
 
 #: Coverage certificate: a region's facet within this of the facet being covered (normal and offset,
 #: opposite orientation) is the same hyperplane: facets computed from different active sets agree only
-#: to rounding. It bounds the width of a hole the certificate can miss.
+#: to rounding. Likewise a region covers a point y of the facet when each of its rows holds somewhere on
+#: the segment from y to y + this along the facet's normal (each row relaxed by this times its component
+#: against the normal), the depth ``DEPTH`` at which Theta_f is looked for beyond a facet. It bounds the
+#: width of a hole the certificate can miss.
 COVER_OFFSET = 1e-7
 
 #: Closed-loop certificate: a region's successor counts as inside Theta_f when it exceeds no row of

@@ -253,3 +253,52 @@ def test_a_facet_tiled_by_a_fan_of_thin_regions_is_certified_in_few_lps():
     holed = without(partition, 40)
     assert_is_hole(holed, certify_coverage(holed))
     same_report(certify_coverage(holed), certify_coverage(holed, thorough=True))
+
+
+# --------------------------------------------------------------------------------------------------
+# Regions at the tolerances' scale (pop_mpqp1_007, _061, _088)
+
+def _region(rows, neighbours, centre):
+    """A region of a constructed partition (law 0) from rows (normal, offset) and their neighbours."""
+    n = len(centre)
+    return Region(np.array([r for r, _ in rows], dtype=float), np.array([b for _, b in rows], dtype=float),
+                  np.zeros((1, n)), np.zeros(1), (), tuple(neighbours), np.array(centre, dtype=float), 1e-3)
+
+
+def theta_f_sliver(gap=0.0):
+    """theta in [-1, 1]^2 with Theta_f = {theta_2 >= a - 3 theta_1}, a = -0.5 + 1.5e-7, as pop_mpqp1_088's
+    facet: R = {theta_1 <= 0} reaches 3e-7 past Theta_f's boundary (by rounding), so a sliver of its facet
+    theta_1 = 0 (half-length 1.5e-7) lies outside Theta_f while the points 1e-7 beyond it are inside. Beyond:
+    R1 above theta_2 = a (listed), and R2 the wedge below it along Theta_f's boundary, from theta_1 = ``gap``
+    on (0: no hole; R2 holds the points 1e-7 beyond the sliver, not the sliver)."""
+    a = -0.5 + 1.5e-7
+    p = MPQP(np.eye(1), np.zeros(1), np.zeros((1, 2)), [[1.0], [-1.0]], [-a, 0.0], [[3.0, 1.0], [0.0, 0.0]],
+             -np.ones(2), np.ones(2))
+    e1, e2, floor = np.eye(2)[0], np.eye(2)[1], np.array([-3.0, -1.0])
+    regions = [_region([(e1, 0.0), (floor, -a + 3e-7), (-e1, 1.0), (e2, 1.0)], [(1,), (), (), ()], [-0.1, 0.5]),
+               _region([(-e1, 0.0), (-e2, -a), (e1, 1.0), (e2, 1.0)], [(0,), (2,), (), ()], [0.5, 0.5]),
+               _region([(-e1, -gap), (e2, a), (floor, -a), (e1, 1.0), (-e2, 1.0)], [(0,), (1,), (), (), ()],
+                       [0.5, -0.7])]
+    box = [(s * np.eye(2)[i], 1.0) for i in range(2) for s in (1.0, -1.0)]
+    return Partition(p, regions, (np.array([r for r, _ in box] + [floor]), np.array([1.0] * 4 + [-a])))
+
+
+def test_a_sliver_at_the_boundary_of_theta_f_is_covered_from_one_margin_beyond():
+    """pop_mpqp1_088's facet: the sliver's points are infeasible, and the QP is feasible 1e-7 (tol.DEPTH)
+    beyond them, where R2 holds them. The point looked at beyond is there, where the LP proved it feasible
+    (before, at a quarter of the sliver's radius, infeasible: 'undecided'), and R2 taken relaxed by
+    tol.COVER_OFFSET along the facet's normal covers the sliver (before, it left it whole: 'undecided')."""
+    partition = theta_f_sliver()
+    for thorough in (False, True):
+        assert certify_coverage(partition, thorough=thorough)["coverage"] == "certified"
+
+
+def test_a_gap_just_wider_than_the_margin_is_a_hole():
+    """The same with R2 from theta_1 = 2e-7 on: a gap twice tol.COVER_OFFSET along the normal, inside
+    Theta_f, is a hole (the online QP feasible there, no region holding it)."""
+    holed = theta_f_sliver(gap=2e-7)
+    report = certify_coverage(holed)
+    assert_is_hole(holed, report)
+    assert 0 < report["point"][0] < 2e-7
+    same_report(report, certify_coverage(holed, thorough=True))
+

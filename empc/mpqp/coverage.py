@@ -8,16 +8,19 @@ lies in a region R' != R, or no feasible parameter lies beyond it.
 For one facet, the uncovered pieces of F start as F itself (polytopes inside the hyperplane). Each
 region R' found beyond a piece is removed from it: the piece minus R' is one piece per facet of R'
 (Chebyshev LPs inside the hyperplane drop the empty ones). R' is taken relaxed by ``tol.COVER_SLACK``,
-and a facet of R' that is F's hyperplane to within ``tol.COVER_OFFSET`` is not used to cut: facets
-computed from different active sets agree only to rounding. Regions are tried in this order: the
+and along F's normal n by ``tol.COVER_OFFSET`` (each row by COVER_OFFSET times its component against n:
+a point y counts as in R' when each row of R' holds somewhere on the segment from y to
+y + COVER_OFFSET n), and a facet of R' that is F's hyperplane to within ``tol.COVER_OFFSET`` is not used
+to cut: facets computed from different active sets agree only to rounding, so a gap thinner than
+COVER_OFFSET along the normal is not a hole. Regions are tried in this order: the
 enumerator's neighbours across F, then any region containing a point just beyond a piece's Chebyshev
 centre (point location, independent of the enumerator); a listed neighbour that meets a piece in no
 ball wider than ``tol.COVERAGE`` leaves it whole (cut by its rows, the piece would only be sliced, and
 slices multiply over the thin regions that touch a facet along its ridges). A piece that none covers is
 decided by an LP: the largest ball of its points beyond which the QP stays feasible (to ``tol.DEPTH``).
 None wider than ``tol.COVERAGE``: the piece bounds Theta_f (or Theta_f's boundary crosses it). Otherwise
-a point beyond that ball's centre is located: a new region covers it, or it is a hole (confirmed by the
-online QP).
+a point beyond that ball's centre (at least ``tol.DEPTH`` beyond, where the LP proved the QP feasible) is
+located: a new region covers it, or it is a hole (confirmed by the online QP).
 
 Two paths decide a facet, by this rule:
 
@@ -44,12 +47,10 @@ is reported by the thorough path, at the first failing facet in (region, row) or
 not depend on ``jobs``. The fast path settles a facet only on proofs: never one a hole (wider than the
 tolerances below) borders, but possibly one the thorough path reports 'undecided' (past its pieces, or
 misled by an LP answer). On the partitions of tests/test_coverage.py (and their holed copies) the two
-give the same reports; on benchmarks/coverage.py's the same verdicts (pop_mpqp1_007: 'undecided' for
-both, the fast path past the facet where the thorough one stops at its 5,000 pieces, and stopping at
-another past its 20,000).
+give the same reports; on benchmarks/coverage.py's the same verdicts.
 
 What is certified: every facet piece with an inscribed ball of radius > ``tol.COVERAGE`` (of points
-beyond which Theta_f reaches ``tol.DEPTH``) is covered.
+beyond which Theta_f reaches ``tol.DEPTH``) is covered, in the relaxed sense above.
 So no hole of Theta_f is wider than about ``tol.COVER_OFFSET`` (scaled units).
 """
 
@@ -286,6 +287,8 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
             if step > tol.DEPTH:       # a point feasible further beyond, clear of the regions' tolerances
                 q, r = _feasible_ball(scaled, lp, piece[0], piece[1], normal, offset, step)
                 p, step = (q, step) if q is not None and r > tol.COVERAGE else (p, tol.DEPTH)
+            else:
+                step = tol.DEPTH       # where the LP proved the QP feasible (nearer, it may not be)
             j = _region_beyond(scaled, piece[2], p, normal, step)
             if j is None:
                 t = p + step * normal                      # feasible, by the LP
@@ -295,6 +298,15 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
                 return ("hole" if feasible else "undecided"), t
         pieces.extend(_minus(scaled, lp, j, piece, normal, offset, corners))
     return "undecided", center
+
+
+def _relaxation(G, normal):
+    """How far each row of a region (G t <= g, unit norm) is relaxed when it is removed from a facet piece
+    on the hyperplane normal't = offset: ``tol.COVER_SLACK``, plus ``tol.COVER_OFFSET`` times the row's
+    component against the normal. So a point y of the piece is taken as covered when each row holds at
+    some point of the segment from y to y + COVER_OFFSET normal (a gap thinner than COVER_OFFSET along the
+    normal, as between F and a facet within COVER_OFFSET of its hyperplane, is not a hole; docs/design.md)."""
+    return tol.COVER_SLACK + tol.COVER_OFFSET * np.maximum(0.0, -(G @ normal))
 
 
 def _region_beyond(scaled: _Scaled, removed, point, normal, step):
@@ -335,7 +347,7 @@ def _feasible_ball(scaled: _Scaled, lp: LPCounter, Gp, gp, normal, offset, depth
 
 
 def _minus(scaled: _Scaled, lp: LPCounter, j, piece, normal, offset, corners, listed=False):
-    """The nonempty parts of piece minus (region j relaxed by ``tol.COVER_SLACK``) inside the hyperplane
+    """The nonempty parts of piece minus (region j relaxed by :func:`_relaxation`) inside the hyperplane
     normal't = offset, one per cutting facet of region j, each as (rows, offsets, removed, centre,
     radius). Region j's facets on the hyperplane (facing the piece) do not cut, nor do those that all
     ``corners`` (the vertices of the whole facet, if known) satisfy. A ``listed`` neighbour (of the
@@ -347,7 +359,7 @@ def _minus(scaled: _Scaled, lp: LPCounter, j, piece, normal, offset, corners, li
     keep = ~same_hyperplane(Gn, gn, -normal, -offset, tol.COVER_OFFSET)
     if corners is not None:
         keep &= np.max(corners @ Gn.T - gn, axis=0) > tol.COVER_SLACK
-    Gn, gn = Gn[keep], gn[keep] + tol.COVER_SLACK
+    Gn, gn = Gn[keep], gn[keep] + _relaxation(Gn[keep], normal)
     Gp, gp, removed = piece[:3]
     if listed:
         center, radius = chebyshev(lp, np.vstack([Gp, Gn]), np.concatenate([gp, gn]), normal[None], np.array([offset]))

@@ -6,7 +6,8 @@
  * one of a Householder reflection), so the facet is the polytope {y : A y <= b} of R's other rows (R lies
  * in the box, so they bound it; an LP found unbounded leaves the facet to the caller). The pieces of F not
  * yet covered start as F itself; a listed neighbour N (in its order) removes itself from a piece Q,
- * relaxed by `slack`. A row a't <= beta of N other than the one facing F (the same hyperplane, opposite,
+ * relaxed by `slack`, and each row a't <= beta by `offset_tol` max(0, -a'n) more (along the normal, as
+ * coverage.py's _relaxation). A row a't <= beta of N other than the one facing F (the same hyperplane, opposite,
  * to `offset_tol`, which does not cut: coverage.py's rule) is passed over when one row of Q or of the box
  * proves a't <= beta + slack on Q (a = beta_i A_i + r with beta_i > 0: a'y <= beta_i b_i + |r|_1 Y, Y >=
  * |y|_inf on the box): the rows of a neighbour that continue a row of R across the facet, most of them,
@@ -413,7 +414,8 @@ static int one_facet(Ctx *c, const double *G, const double *g, const int *offset
                 for (int l = 0; l < n; l++) s += a[l] * P[l * k + col];
                 row[col] = s;
             }
-            row[k] = g[i] + slack - dotk(n, a, x0);
+            /* relaxed by slack, and along the facet's normal by offset_tol (coverage.py's _minus) */
+            row[k] = g[i] + slack + offset_tol * fmax(0.0, -dotk(n, a, normal)) - dotk(n, a, x0);
         }
         int ncuts = 0, used = 0, m = -3, W[MAX_N], size = 0;
         double xs[MAX_N];
