@@ -302,3 +302,41 @@ def test_a_gap_just_wider_than_the_margin_is_a_hole():
     assert 0 < report["point"][0] < 2e-7
     same_report(report, certify_coverage(holed, thorough=True))
 
+
+def comb(teeth):
+    """theta in [-1, 1]^3 (feasible everywhere): R = {theta_1 <= 0}; beyond its facet theta_1 = 0, a band
+    L = {theta_3 <= -0.05} and ``teeth`` columns above it, no neighbours listed. Each column is found first
+    (it holds the pieces' centres) and cut, in its rows' order, leaves the part of its strip in L last."""
+    I = np.eye(3)
+    p = MPQP(np.eye(1), np.zeros(1), np.zeros((1, 3)), [[1.0], [-1.0]], [1.0, 1.0], np.zeros((2, 3)),
+             -np.ones(3), np.ones(3))
+    box = [(s * I[i], 1.0) for i in range(3) for s in (1.0, -1.0)]
+    c, a = -0.05, np.linspace(-1, 1, teeth + 1)
+    regions = [_region([(I[0], 0.0)] + box[1:], [()] * 6, [-0.5, 0, 0]),
+               _region([(-I[0], 0.0), (I[2], c), box[0], box[2], box[3], box[5]], [()] * 6, [0.5, 0, (c - 1) / 2])]
+    regions += [_region([(-I[0], 0.0), (I[1], a[k + 1]), (-I[1], -a[k]), (-I[2], -c), box[0], box[4]], [()] * 6,
+                        [0.5, (a[k] + a[k + 1]) / 2, (c + 1) / 2]) for k in range(teeth)]
+    return Partition(p, regions, (np.array([r for r, _ in box]), np.ones(6)))
+
+
+def test_a_region_found_beyond_many_pieces_is_removed_from_them_at_once(monkeypatch):
+    """pop_mpqp1_007's facet in small: the band L meets the pieces every column leaves. Found once, it is
+    removed from every pending piece it meets (before: found again beyond each, 50 times here; on 007 one
+    region 14,131 times, with no verdict after 50,000 pieces); the holes are still found."""
+    from empc.mpqp import coverage
+    from empc.mpqp.polytope import LPCounter
+    partition = comb(50)
+    found = []
+    region_beyond = coverage._region_beyond
+    monkeypatch.setattr(coverage, "_region_beyond", lambda *a: found.append(region_beyond(*a)) or found[-1])
+    lp = LPCounter(warm=False)
+    assert coverage._facet(coverage._Scaled(partition, lp), lp, 0, 0) is None
+    assert found.count(1) == 1 and len(found) == 51, found
+    monkeypatch.undo()
+    for thorough in (False, True):
+        assert certify_coverage(partition, thorough=thorough)["coverage"] == "certified"
+    for k in (1, 20):
+        holed = without(partition, k)
+        report = certify_coverage(holed)
+        assert_is_hole(holed, report)
+        same_report(report, certify_coverage(holed, thorough=True))

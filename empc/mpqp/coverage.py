@@ -14,7 +14,9 @@ y + COVER_OFFSET n), and a facet of R' that is F's hyperplane to within ``tol.CO
 to cut: facets computed from different active sets agree only to rounding, so a gap thinner than
 COVER_OFFSET along the normal is not a hole. Regions are tried in this order: the
 enumerator's neighbours across F, then any region containing a point just beyond a piece's Chebyshev
-centre (point location, independent of the enumerator); a listed neighbour that meets a piece in no
+centre (point location, independent of the enumerator), which is then removed at once from every
+pending piece whose ball it may meet (else it is found again beyond each of them, and they are cut
+further meanwhile: on pop_mpqp1_007 one region was found 14,131 times); a listed neighbour that meets a piece in no
 ball wider than ``tol.COVERAGE`` leaves it whole (cut by its rows, the piece would only be sliced, and
 slices multiply over the thin regions that touch a facet along its ridges). A piece that none covers is
 decided by an LP: the largest ball of its points beyond which the QP stays feasible (to ``tol.DEPTH``).
@@ -273,6 +275,7 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
         corners = None
     for j in scaled.partition.regions.neighbours[int(scaled.starts[i]) + f]:
         pieces = [part for piece in pieces for part in _minus(scaled, lp, j, piece, normal, offset, corners, True)]
+    located = set()
     for _ in range(_MAX_PIECES):
         if not pieces:
             return None
@@ -296,7 +299,14 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
                     return "undecided", t       # only regions already removed from the piece hold it
                 feasible = solve_qp(scaled.partition.problem, scaled.theta(t))[1] == "optimal"
                 return ("hole" if feasible else "undecided"), t
-        pieces.extend(_minus(scaled, lp, j, piece, normal, offset, corners))
+        parts = _minus(scaled, lp, j, piece, normal, offset, corners)
+        if j not in located and pieces:    # first found: taken at once from the pending pieces it meets
+            located.add(j)
+            near = _near(scaled, j, pieces, normal)
+            pieces = [part for other, close in zip(pieces, near)
+                      for part in (_minus(scaled, lp, j, other, normal, offset, corners, True)
+                                   if close and j not in other[2] else [other])]
+        pieces.extend(parts)
     return "undecided", center
 
 
@@ -307,6 +317,16 @@ def _relaxation(G, normal):
     some point of the segment from y to y + COVER_OFFSET normal (a gap thinner than COVER_OFFSET along the
     normal, as between F and a facet within COVER_OFFSET of its hyperplane, is not a hole; docs/design.md)."""
     return tol.COVER_SLACK + tol.COVER_OFFSET * np.maximum(0.0, -(G @ normal))
+
+
+def _near(scaled: _Scaled, j, pieces, normal):
+    """Which pieces' inscribed balls region j (relaxed as in :func:`_minus`) may meet: no row of j exceeds
+    the ball's radius at its centre. Only an index: a piece left out locates j itself when it comes."""
+    G, g = scaled.rows(j)
+    g = g + _relaxation(G, normal)
+    centres = np.array([piece[3] for piece in pieces])
+    radii = np.array([piece[4] for piece in pieces])
+    return np.max(centres @ G.T - g, axis=1) <= radii
 
 
 def _region_beyond(scaled: _Scaled, removed, point, normal, step):
