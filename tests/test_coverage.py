@@ -129,11 +129,10 @@ def test_the_fast_path_settles_the_facets_between_neighbours(cartpole_nu):
     Python, and with far fewer LPs than the thorough path solves."""
     from empc.mpqp import coverage
     from empc.mpqp.kernel import KERNEL
-    from empc.mpqp.polytope import LPCounter
     if KERNEL is None:
         pytest.skip("no compiled kernel")
     partition = cartpole_nu(10)
-    scaled = coverage._Scaled(partition, LPCounter())
+    scaled = coverage._Scaled(partition)
     nb = partition.regions.neighbours
     owner = np.repeat(np.arange(len(partition.regions)), np.diff(partition.regions.offsets))
     rows = np.flatnonzero(~coverage._on_boundary(scaled))

@@ -2,6 +2,7 @@
 the serial run on a LocalCluster of 2 worker processes, a worker SIGKILLed mid-run, a task's exception
 as one line, and --dask without the extra."""
 
+import dataclasses
 import os
 import signal
 import sys
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 import empc
-from conftest import EXAMPLES, PROBLEMS, box_qp_in_2d, example
+from conftest import EXAMPLES, PROBLEMS, box_qp_in_2d, example, random_mpqp
 from empc import build_mpqp, solve_mpqp
 from empc.cli.main import main
 from empc.errors import DistributedError
@@ -77,6 +78,47 @@ def test_coverage_certificate_on_the_cluster(client):
     serial = certify_coverage(partition)
     assert serial["coverage"] == "certified" and serial["lps"] > 0
     assert certify_coverage(partition, client=client) == serial
+
+
+def test_coverage_thorough_path_on_the_cluster(client, monkeypatch):
+    """The thorough path's facets in tasks: Theta_f given by its box rows only, so that the facets on its
+    other facets go to the thorough path (no region beyond them); certified, and with a region removed a
+    hole found after such facets. The reports, LP counts included, are the serial run's with one facet
+    a task or many, and with every facet sent to the thorough path."""
+    from empc.mpqp import Partition, coverage
+    from empc.mpqp.coverage import certify_coverage
+
+    full = solve_mpqp(random_mpqp(3, 10, 3, 7, partly_feasible=True))
+    E, e = full.feasible_set
+    box = np.isclose(np.abs(E).max(axis=1), np.linalg.norm(E, axis=1))
+    partition = Partition(full.problem, full.regions, (E[box], e[box]), full.stats)
+    holed = _without(partition, len(partition.regions) - 3)
+    sent = []
+    monkeypatch.setattr(coverage, "_facet", lambda scaled, lp, i, f, facet=coverage._facet:
+                        sent.append((i, f)) or facet(scaled, lp, i, f))
+    serial = [certify_coverage(p, thorough=t) for p in (partition, holed) for t in (False, True)]
+    assert len(set(sent)) > 20 and len(sent) < 2 * len(partition.regions) * 6
+    assert serial[0]["coverage"] == serial[1]["coverage"] == "certified"
+    assert serial[2]["coverage"] == serial[3]["coverage"] == "hole"
+    before = sum(1 for i, _ in set(sent) if i < serial[2]["region"])
+    assert before >= 5                                      # thorough facets before the hole's
+    for per_worker in (1000, 2):                            # one facet a task, and a few tasks
+        monkeypatch.setattr(empc_distributed, "THOROUGH_TASKS_PER_WORKER", per_worker)
+        with distributed.get_task_stream(client) as stream:
+            on_dask = [certify_coverage(p, thorough=t, client=client) for p in (partition, holed) for t in (False, True)]
+        assert on_dask == serial
+        assert sum(task["key"].startswith("thorough_verdicts") for task in stream.data) >= 4
+
+
+def _without(partition, k):
+    """The partition with region k removed (neighbour indices renumbered)."""
+    from empc.mpqp import Partition
+
+    def renumber(neighbours):
+        return tuple(tuple(j - (j > k) for j in nb if j != k) for nb in neighbours)
+    regions = [dataclasses.replace(r, neighbours=renumber(r.neighbours))
+               for i, r in enumerate(partition.regions) if i != k]
+    return Partition(partition.problem, regions, partition.feasible_set, partition.stats)
 
 
 def test_point_location_on_the_cluster(client, monkeypatch):

@@ -46,7 +46,9 @@ Two paths decide a facet, by this rule:
 Facets on a hyperplane of Theta_f's H-representation (to ``SAME_CLOSE``) bound Theta_f and are not
 examined. ``thorough=True`` sends every other facet to the thorough path (for comparison). A failure
 is reported by the thorough path, at the first failing facet in (region, row) order, so the report does
-not depend on ``jobs``. The fast path settles a facet only on proofs: never one a hole (wider than the
+not depend on ``jobs``, nor on a Dask cluster's workers: with ``client`` both paths' facets are tasks
+(empc.mpqp.distributed), and each facet's work and LP count are its own (its LPs cold, its region's
+vertices, cached for its region's other facets, charged to every facet that uses them). The fast path settles a facet only on proofs: never one a hole (wider than the
 tolerances below) borders, but possibly one the thorough path reports 'undecided' (past its pieces, or
 misled by an LP answer). On the partitions of tests/test_coverage.py (and their holed copies) the two
 give the same reports; on benchmarks/coverage.py's the same verdicts.
@@ -59,6 +61,7 @@ So no hole of Theta_f is wider than about ``tol.COVER_OFFSET`` (scaled units).
 from __future__ import annotations
 
 import dataclasses
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -67,8 +70,7 @@ from scipy.spatial import QhullError
 from empc import tolerances as tol
 from empc.blas import one_blas_thread
 from empc.mpqp.kernel import KERNEL
-from empc.mpqp.polytope import (SAME_CLOSE, LPCounter, chebyshev, hyperplane_basis, row_norms, same_hyperplane,
-                                 vertices)
+from empc.mpqp.polytope import SAME_CLOSE, LPCounter, chebyshev, hyperplane_basis, row_norms, same_hyperplane, vertices
 from empc.mpqp.qp import solve_qp
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
@@ -78,31 +80,49 @@ _CHUNK = 16384         # facets per batch of the fast path (between progress rep
 
 class _Scaled:
     """The partition in t = (theta - c) / s: unit-norm region rows (stacked, region i rows
-    ``starts[i]:ends[i]``) and the mpQP constraints; regions' vertices computed when first asked for."""
+    ``starts[i]:ends[i]``), their centres and facets' neighbours, and the mpQP constraints; regions'
+    vertices computed when first asked for. Pickled without its caches (scattered to Dask workers) and
+    without the laws, which the certificate does not read."""
 
-    def __init__(self, partition, lp):
+    def __init__(self, partition):
         p = partition.problem
-        self.partition = partition
-        self.lp = lp
+        self.problem = p
         self.c, self.s = 0.5 * (p.ub + p.lb), 0.5 * (p.ub - p.lb)
         regions = partition.regions
         self.E, self.e = _scaled_rows(regions.E, regions.e, self.c, self.s)
-        self.starts, self.ends = regions.offsets[:-1], regions.offsets[1:]
+        self.offsets = np.asarray(regions.offsets)
+        self.starts, self.ends = self.offsets[:-1], self.offsets[1:]
+        self.centers, self.neighbours = regions.centers, regions.neighbours
         self.boundary = _scaled_rows(*partition.feasible_set, self.c, self.s)
         self.A, self.b, self.B = p.A, p.b + p.B @ self.c, p.B * self.s      # A z <= b + B t
-        self._vertices = {}
-        self._holding = None
+        self._caches()
+
+    def _caches(self):
+        self._vertices = {}                  # region: (its vertices or None, the LPs they cost)
+        self._local = threading.local()      # containing's buffers, one set a thread
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in ("_vertices", "_local")}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._caches()
 
     def rows(self, i):
         a, b = self.starts[i], self.ends[i]
         return self.E[a:b], self.e[a:b]
 
-    def vertices(self, i):
+    def vertices(self, lp, i):
+        """Region i's vertices (None when Qhull cannot compute them), their LPs counted on ``lp`` at
+        every call as if computed then: so a facet's count does not depend on the facets before it."""
         if i not in self._vertices:
             G, g = self.rows(i)
-            center = (self.partition.regions.centers[i] - self.c) / self.s
-            self._vertices[i] = _checked_vertices(self.lp, G, g, center)
-        return self._vertices[i]
+            center = (self.centers[i] - self.c) / self.s
+            counter = LPCounter(warm=False)
+            self._vertices[i] = _checked_vertices(counter, G, g, center), counter.count
+        V, cost = self._vertices[i]
+        lp.count += cost
+        return V
 
     def theta(self, t):
         return self.c + self.s * t
@@ -116,16 +136,17 @@ class _Scaled:
             v = np.maximum.reduceat(self.E @ t - self.e, self.starts)
             inside = np.flatnonzero(v <= tol.LOCATE)
             return inside[np.argsort(v[inside], kind="stable")].tolist()
-        if self._holding is None:
-            self._found, self._value = np.empty(len(self.starts), dtype=np.intc), np.empty(len(self.starts))
-            self._holding = KERNEL.lib.regions_holding          # bound from cover.h by empc.mpqp.kernel
-            self._contiguous = (np.ascontiguousarray(self.E), np.ascontiguousarray(self.e),
-                                np.ascontiguousarray(self.partition.regions.offsets, dtype=np.intc))
-        E, e, offsets = self._contiguous
+        local = self._local
+        if not hasattr(local, "found"):
+            local.found, local.value = np.empty(len(self.starts), dtype=np.intc), np.empty(len(self.starts))
+            local.contiguous = (np.ascontiguousarray(self.E), np.ascontiguousarray(self.e),
+                                np.ascontiguousarray(self.offsets, dtype=np.intc))
+        E, e, offsets = local.contiguous
         t = np.ascontiguousarray(t, dtype=float)
-        count = self._holding(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data, len(offsets) - 1,
-                              None, None, t.ctypes.data, tol.LOCATE, self._found.ctypes.data, self._value.ctypes.data)
-        found, v = self._found[:count], self._value[:count]
+        count = KERNEL.lib.regions_holding(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data,  # cover.h
+                                           len(offsets) - 1, None, None, t.ctypes.data, tol.LOCATE,
+                                           local.found.ctypes.data, local.value.ctypes.data)
+        found, v = local.found[:count], local.value[:count]
         return found[np.argsort(v, kind="stable")].tolist()
 
 
@@ -159,12 +180,12 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False, client=No
     or, at the first failure, ``{"coverage": "hole" | "undecided", "region": i, "facet": f,
     "point": theta, ...}`` (a hole: the QP is feasible at ``point`` and no region contains it).
     ``jobs`` threads share the fast path (the same result for any number); with ``client`` (a
-    dask.distributed Client) the fast path's facets are decided on the cluster instead, in tasks of
+    dask.distributed Client) both paths' facets are decided on the cluster instead, in tasks of
     independent facets (the same result). ``thorough`` sends every facet to the thorough path.
     ``progress(done, total)`` is called with regions done."""
     lp = LPCounter(warm=False)     # each LP alone: the thorough path's answers do not depend on the path
     with one_blas_thread():
-        scaled = _Scaled(partition, lp)
+        scaled = _Scaled(partition)
         regions = partition.regions
         total = len(regions)
         owner = np.repeat(np.arange(total), np.diff(regions.offsets))
@@ -172,12 +193,9 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False, client=No
         settled = _on_boundary(scaled)
         fast_lps = np.zeros(len(settled), dtype=np.int64)
         fast = KERNEL is not None and not thorough and partition.problem.lb.size >= 2
-        pool = ThreadPoolExecutor(jobs) if fast and jobs > 1 and client is None else None
-        on_cluster = None
-        if fast and client is not None:         # every facet the fast path takes, decided up front
-            from empc.mpqp.distributed import fast_cover_on_dask
-
-            on_cluster = fast_cover_on_dask(client, _fast_arrays(scaled, owner, nb), np.flatnonzero(~settled), owner)
+        if client is not None:
+            return _certify_on_dask(client, scaled, owner, settled, fast_lps, fast, progress)
+        pool = ThreadPoolExecutor(jobs) if fast and jobs > 1 else None
         try:
             a = 0
             while a < len(settled):
@@ -188,18 +206,13 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False, client=No
                         b = int(regions.offsets[owner[a] + 1])
                 if fast:
                     rows = a + np.flatnonzero(~settled[a:b])
-                    verdict, lps = (_fast(scaled, rows, owner, nb, pool, jobs) if on_cluster is None else
-                                    (on_cluster[0][rows], on_cluster[1][rows]))
+                    verdict, lps = _fast(scaled, rows, owner, nb, pool, jobs)
                     settled[rows[verdict == 0]] = True
                     fast_lps[rows] = lps
                 for f in (a + np.flatnonzero(~settled[a:b])).tolist():
-                    i = int(owner[f])
-                    verdict = _facet(scaled, lp, i, f - int(regions.offsets[i]))
+                    verdict, _ = thorough_verdict(scaled, lp, int(owner[f]), f)
                     if verdict is not None:
-                        kind, t = verdict
-                        return {"coverage": kind, "region": i, "facet": f - int(regions.offsets[i]),
-                                "point": scaled.theta(t).tolist(), "facets": f + 1,
-                                "lps": int(fast_lps[:f + 1].sum()) + lp.count}
+                        return _failure(scaled, owner, f, verdict, int(fast_lps[:f + 1].sum()) + lp.count)
                 if progress is not None and b > a:
                     progress(int(owner[b - 1]) + 1, total)
                 a = b
@@ -207,6 +220,55 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False, client=No
             if pool is not None:
                 pool.shutdown()
     return {"coverage": "certified", "facets": len(settled), "lps": int(fast_lps.sum()) + lp.count}
+
+
+def thorough_verdict(scaled: _Scaled, lp: LPCounter, i, f):
+    """The thorough path on facet row f (of region i): (None or (kind, point t), the LPs it took). The
+    facet's work depends on no other facet's (its LPs cold, its region's vertices charged to it even
+    when cached), so its count is the same wherever it runs."""
+    count = lp.count
+    verdict = _facet(scaled, lp, i, f - int(scaled.starts[i]))
+    return verdict, lp.count - count
+
+
+def thorough_verdicts(scaled: _Scaled, rows, region):
+    """:func:`thorough_verdict` of facet rows ``rows`` of regions ``region`` (a Dask task: the facets'
+    verdicts, as lists, and their LP counts)."""
+    lp = LPCounter(warm=False)
+    with one_blas_thread():
+        out = [thorough_verdict(scaled, lp, int(i), int(f)) for f, i in zip(np.asarray(rows).tolist(),
+                                                                          np.asarray(region).tolist())]
+    return [None if v is None else (v[0], np.asarray(v[1]).tolist()) for v, _ in out], [n for _, n in out]
+
+
+def _failure(scaled, owner, f, verdict, lps):
+    i = int(owner[f])
+    kind, t = verdict
+    return {"coverage": kind, "region": i, "facet": f - int(scaled.starts[i]),
+            "point": scaled.theta(np.asarray(t)).tolist(), "facets": f + 1, "lps": lps}
+
+
+def _certify_on_dask(client, scaled, owner, settled, fast_lps, fast, progress):
+    """certify_coverage on the cluster: the fast path's facets, then the thorough path's (each path's
+    data scattered once, the facets in tasks), the report that of the first failing facet in row order
+    as on one thread."""
+    from empc.mpqp.distributed import fast_cover_on_dask, thorough_on_dask
+
+    if fast:
+        rows = np.flatnonzero(~settled)
+        verdict, lps = fast_cover_on_dask(client, _fast_arrays(scaled, owner, scaled.neighbours), rows, owner)
+        settled[rows[verdict[rows] == 0]] = True
+        fast_lps[rows] = lps[rows]
+    rows = np.flatnonzero(~settled)
+    thorough_lps = np.zeros(len(settled), dtype=np.int64)
+    report = None if progress is None else (lambda f: progress(int(owner[f]), len(scaled.starts)))
+    for f, verdict, lps in thorough_on_dask(client, scaled, rows, owner, report):
+        thorough_lps[f] = lps
+        if verdict is not None:
+            return _failure(scaled, owner, f, verdict, int(fast_lps[:f + 1].sum() + thorough_lps[:f + 1].sum()))
+    if progress is not None:
+        progress(len(scaled.starts), len(scaled.starts))
+    return {"coverage": "certified", "facets": len(settled), "lps": int(fast_lps.sum() + thorough_lps.sum())}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,10 +287,10 @@ class FastArrays:
 
 def _fast_arrays(scaled: _Scaled, owner, nb) -> FastArrays:
     return FastArrays(np.ascontiguousarray(scaled.E), np.ascontiguousarray(scaled.e),
-                      np.ascontiguousarray(scaled.partition.regions.offsets, dtype=np.intc),
+                      np.ascontiguousarray(scaled.offsets, dtype=np.intc),
                       np.ascontiguousarray(nb.at, dtype=np.intc), np.ascontiguousarray(nb.count, dtype=np.intc),
                       np.ascontiguousarray(nb.values, dtype=np.intc),
-                      np.ascontiguousarray((scaled.partition.regions.centers - scaled.c) / scaled.s))
+                      np.ascontiguousarray((scaled.centers - scaled.c) / scaled.s))
 
 
 def fast_verdicts(arrays: FastArrays, rows, region):
@@ -269,11 +331,11 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
     if center is None or radius <= tol.COVERAGE:
         return None
     pieces = [(G[others], g[others], frozenset([i]), center, radius)]     # rows, offsets, removed, ball
-    V = scaled.vertices(i)
+    V = scaled.vertices(lp, i)
     corners = None if V is None else V[np.abs(V @ normal - offset) <= tol.VERTEX]
     if corners is not None and len(corners) < len(normal):
         corners = None
-    for j in scaled.partition.regions.neighbours[int(scaled.starts[i]) + f]:
+    for j in scaled.neighbours[int(scaled.starts[i]) + f]:
         pieces = [part for piece in pieces for part in _minus(scaled, lp, j, piece, normal, offset, corners, True)]
     located = set()
     for _ in range(_MAX_PIECES):
@@ -297,7 +359,7 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
                 t = p + step * normal                      # feasible, by the LP
                 if scaled.containing(t):
                     return "undecided", t       # only regions already removed from the piece hold it
-                feasible = solve_qp(scaled.partition.problem, scaled.theta(t))[1] == "optimal"
+                feasible = solve_qp(scaled.problem, scaled.theta(t))[1] == "optimal"
                 return ("hole" if feasible else "undecided"), t
         parts = _minus(scaled, lp, j, piece, normal, offset, corners)
         if j not in located and pieces:    # first found: taken at once from the pending pieces it meets

@@ -386,19 +386,73 @@ def fast_cover_on_dask(client, arrays, rows, owner, per_worker=4):
     LP count of every facet row (those not in ``rows``: 1 and 0)."""
     from empc.mpqp.coverage import fast_verdicts
 
-    address = getattr(client.scheduler, "address", "")
     verdict, lps = np.ones(len(owner), dtype=np.uint8), np.zeros(len(owner), dtype=np.intc)
     if not len(rows):
         return verdict, lps
+    for chunk, (v, n) in _facet_tasks(client, fast_verdicts, arrays, rows, owner, per_worker,
+                                      lambda chunk: fast_verdicts(arrays, chunk, owner[chunk])):
+        verdict[chunk], lps[chunk] = v, n
+    return verdict, lps
+
+
+#: Tasks a worker for the certificate's thorough path: small ones, since one facet takes from a
+#: millisecond to minutes (the 978 thorough facets of the cart-pole at Nu = 30: seconds to over ten
+#: minutes each), and a task's overhead is about a millisecond.
+THOROUGH_TASKS_PER_WORKER = 64
+
+
+def thorough_on_dask(client, scaled, rows, owner, progress=None):
+    """The certificate's thorough path (:func:`empc.mpqp.coverage.thorough_verdicts`) for facet rows
+    ``rows`` on the cluster: the scaled partition scattered once, the rows in consecutive batches
+    (tasks in row order, which the scheduler runs first to last). Yields (row, verdict, LP count) in row
+    order as the tasks come back, ``progress(row)`` after each task's; each facet is decided alone, so
+    these are the serial run's. Closing the generator (at a failure) cancels the tasks still running."""
+    from empc.mpqp.coverage import thorough_verdicts
+
+    if not len(rows):
+        return
+    tasks = _facet_tasks(client, thorough_verdicts, scaled, rows, owner, THOROUGH_TASKS_PER_WORKER,
+                         lambda chunk: thorough_verdicts(scaled, chunk, owner[chunk]))
+    try:
+        for chunk, (verdicts, lps) in tasks:
+            yield from zip(chunk.tolist(), verdicts, lps)
+            if progress is not None:
+                progress(int(chunk[-1]))
+    finally:
+        tasks.close()
+
+
+def _facet_tasks(client, function, data, rows, owner, per_worker, locally):
+    """Yields (chunk, function(data, chunk, owner[chunk])) for consecutive chunks of ``rows``, in order,
+    computed on the cluster (``data`` scattered once, ``per_worker`` chunks a worker). A task whose
+    workers were lost for good (KilledWorker) is computed here, by ``locally(chunk)``; an exception in
+    a task ends the run with one line. Closing the generator cancels the tasks not yet taken."""
+    distributed = _distributed()
+    address = getattr(client.scheduler, "address", "")
     with _scheduler_calls(address):
         workers = max(1, len(client.nthreads()))
-        data = client.scatter(arrays, broadcast=True)
+        scattered = client.scatter(data, broadcast=True, hash=False)    # no hash of a large partition
         bounds = np.linspace(0, len(rows), min(len(rows), per_worker * workers) + 1).astype(int)
-        parts = [(rows[a:b], client.submit(fast_verdicts, data, rows[a:b], owner[rows[a:b]], pure=False, retries=2))
+        parts = [(rows[a:b], client.submit(function, scattered, rows[a:b], owner[rows[a:b]], pure=False, retries=2))
                  for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    try:
         for chunk, future in parts:
-            verdict[chunk], lps[chunk] = future.result()
-    return verdict, lps
+            try:
+                with _scheduler_calls(address):
+                    result = future.result()
+            except distributed.KilledWorker:
+                result = locally(chunk)             # every worker that tried it died: a lost task
+            except DistributedError:
+                raise
+            except Exception as error:
+                raise DistributedError(f"a Dask task ({function.__name__}, facet rows {int(chunk[0])}.."
+                                       f"{int(chunk[-1])}) failed: {_one_line(error)}") from None
+            yield chunk, result
+    finally:
+        pending = [future for _, future in parts if not future.done()]
+        if pending:
+            with contextlib.suppress(Exception):
+                client.cancel(pending)
 
 
 @contextlib.contextmanager
@@ -412,8 +466,8 @@ def open_client(address: str, progress=True):
     loggers = [logging.getLogger(name) for name in ["distributed", *logging.root.manager.loggerDict]
                if name.split(".")[0] == "distributed"]
     levels = [logger.level for logger in loggers]
-    for logger in loggers:                  # its reconnect errors and tracebacks: the run's one line instead
-        logger.setLevel(logging.CRITICAL)
+    for logger in loggers:                  # its reconnect errors and tracebacks (and the scheduler's on a
+        logger.setLevel(logging.CRITICAL + 1)   # closed comm at the end): the run's one line instead
     try:
         yield from _open(distributed, address, progress)
     finally:
