@@ -339,3 +339,27 @@ def test_a_region_found_beyond_many_pieces_is_removed_from_them_at_once(monkeypa
         report = certify_coverage(holed)
         assert_is_hole(holed, report)
         same_report(report, certify_coverage(holed, thorough=True))
+
+
+def test_the_point_location_index_gives_the_full_scan(cartpole_nu, monkeypatch):
+    """The regions' boxes and the sorted scan of a large partition (here forced on a small one) locate
+    the same regions in the same order as a scan of every region: the same reports, LP counts included."""
+    from empc.mpqp import coverage
+    from empc.mpqp.kernel import KERNEL
+    if KERNEL is None:
+        pytest.skip("no compiled kernel")
+    partition = cartpole_nu(6)
+    cases = [(partition, True), (without(partition, 92), False), (without(partition, 92), True),
+             (without(partition, 178), True), (without(fan(60), 20), False)]
+    scanned = [certify_coverage(p, thorough=t) for p, t in cases]
+    assert [r["coverage"] for r in scanned] == ["certified", "hole", "hole", "undecided", "hole"]
+    monkeypatch.setattr(coverage, "_INDEX_MIN", 0)
+    assert [certify_coverage(p, thorough=t) for p, t in cases] == scanned
+    scaled = coverage._Scaled(partition)
+    lo, hi = scaled.boxes()
+    assert np.all(lo <= hi) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
+    rng = np.random.default_rng(3)
+    for t in rng.uniform(-1, 1, (200, partition.problem.n_theta)):
+        held = [r for r in range(len(partition.regions)) if np.all(scaled.rows(r)[0] @ t - scaled.rows(r)[1] <= 1e-8)]
+        assert sorted(scaled.containing(t)) == held
+        assert all(np.all(lo[r] <= t) and np.all(t <= hi[r]) for r in held)
