@@ -110,6 +110,38 @@ def test_coverage_thorough_path_on_the_cluster(client, monkeypatch):
         assert sum(task["key"].startswith("thorough_verdicts") for task in stream.data) >= 4
 
 
+@pytest.mark.slow
+def test_a_worker_killed_during_the_certificate(client):
+    """SIGKILL of a worker while the thorough path's tasks run (every facet sent to it, cart-pole Nu = 8):
+    its tasks run again elsewhere, and the report is the serial one."""
+    from empc.mpqp.coverage import certify_coverage
+
+    spec = example("cartpole_2n", **{"mpc.control_horizon": 8})
+    partition = solve_mpqp(build_mpqp(spec), max_regions=spec.explicit.max_regions)
+    serial = certify_coverage(partition, thorough=True)
+    pids = client.run(os.getpid)
+    killed = []
+
+    def kill_one_busy():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            busy = [worker for worker, tasks in client.processing().items()
+                    if any(str(key).startswith("thorough_verdicts") for key in tasks)]
+            if busy:
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                killed.append(time.monotonic())
+            time.sleep(0.01)
+
+    killer = threading.Thread(target=kill_one_busy)
+    killer.start()
+    on_dask = certify_coverage(partition, thorough=True, client=client)
+    finished = time.monotonic()
+    killer.join()
+    assert killed and killed[0] < finished
+    assert on_dask == serial
+    client.wait_for_workers(2, timeout=60)
+
+
 def _without(partition, k):
     """The partition with region k removed (neighbour indices renumbered)."""
     from empc.mpqp import Partition
