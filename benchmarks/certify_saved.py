@@ -44,7 +44,8 @@ def digest(partition) -> str:
     r, h = partition.regions, hashlib.sha256()
     sets = r.actives
     starts = np.cumsum(sets.count) - sets.count
-    flat = sets.values[np.repeat(sets.at, sets.count) + np.arange(int(sets.count.sum())) - np.repeat(starts, sets.count)]
+    take = np.repeat(sets.at, sets.count) + np.arange(int(sets.count.sum())) - np.repeat(starts, sets.count)
+    flat = sets.values[take]
     for array in (flat.astype(np.int64), sets.count.astype(np.int64), r.E, r.e, r.offsets):
         h.update(np.ascontiguousarray(array).tobytes())
     return h.hexdigest()[:16]
@@ -104,8 +105,8 @@ def main():
     with client_of(args.mode) as client:
         partition = empc.solve_mpqp(problem, max_regions=10**6, client=client)
         stats = {k: v for k, v in partition.stats.items() if k != "cluster"}
-        report(case=args.case, mode=args.mode, regions=len(partition.regions), wall_s=round(time.perf_counter() - started, 1),
-               hash=digest(partition), stats=stats, cluster=partition.stats.get("cluster"))
+        report(case=args.case, mode=args.mode, regions=len(partition.regions),
+               wall_s=round(time.perf_counter() - started, 1), hash=digest(partition), stats=stats, cluster=partition.stats.get("cluster"))
         Path(args.output).write_bytes(pickle.dumps(partition, protocol=5))
         if args.certify:
             certify(partition, client)

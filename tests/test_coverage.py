@@ -329,7 +329,7 @@ def test_a_region_found_beyond_many_pieces_is_removed_from_them_at_once(monkeypa
     region_beyond = coverage._region_beyond
     monkeypatch.setattr(coverage, "_region_beyond", lambda *a: found.append(region_beyond(*a)) or found[-1])
     lp = LPCounter(warm=False)
-    assert coverage._facet(coverage._Scaled(partition, lp), lp, 0, 0) is None
+    assert coverage._facet(coverage._Scaled(partition), lp, 0, 0) is None
     assert found.count(1) == 1 and len(found) == 51, found
     monkeypatch.undo()
     for thorough in (False, True):

@@ -105,7 +105,8 @@ def test_coverage_thorough_path_on_the_cluster(client, monkeypatch):
     for per_worker in (1000, 2):                            # one facet a task, and a few tasks
         monkeypatch.setattr(empc_distributed, "THOROUGH_TASKS_PER_WORKER", per_worker)
         with distributed.get_task_stream(client) as stream:
-            on_dask = [certify_coverage(p, thorough=t, client=client) for p in (partition, holed) for t in (False, True)]
+            on_dask = [certify_coverage(p, thorough=t, client=client)
+                       for p in (partition, holed) for t in (False, True)]
         assert on_dask == serial
         assert sum(task["key"].startswith("thorough_verdicts") for task in stream.data) >= 4
 

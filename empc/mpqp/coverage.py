@@ -51,10 +51,11 @@ examined. ``thorough=True`` sends every other facet to the thorough path (for co
 is reported by the thorough path, at the first failing facet in (region, row) order, so the report does
 not depend on ``jobs``, nor on a Dask cluster's workers: with ``client`` both paths' facets are tasks
 (empc.mpqp.distributed), and each facet's work and LP count are its own (its LPs cold, its region's
-vertices, cached for its region's other facets, charged to every facet that uses them). The fast path settles a facet only on proofs: never one a hole (wider than the
-tolerances below) borders, but possibly one the thorough path reports 'undecided' (past its pieces, or
-misled by an LP answer). On the partitions of tests/test_coverage.py (and their holed copies) the two
-give the same reports; on benchmarks/coverage.py's the same verdicts.
+vertices, cached for its region's other facets, charged to every facet that uses them). The fast path
+settles a facet only on proofs: never one a hole (wider than the tolerances below) borders, but possibly
+one the thorough path reports 'undecided' (past its pieces, or misled by an LP answer). On the
+partitions of tests/test_coverage.py (and their holed copies) the two give the same reports; on
+benchmarks/coverage.py's the same verdicts.
 
 What is certified: every facet piece with an inscribed ball of radius > ``tol.COVERAGE`` (of points
 beyond which Theta_f reaches ``tol.DEPTH``) is covered, in the relaxed sense above.
@@ -137,7 +138,8 @@ class _Scaled:
         below that or without the kernel): the regions' boxes, and the regions reordered along the axis
         where the boxes are narrowest, in two runs: those of width at most ``reach`` (4 times the median)
         sorted by their box's low end (clipped at the box |t| <= 1 + LOCATE), so that a point's
-        candidates are one contiguous range, then the wider ones. Rows, offsets and boxes are copied in that order for the C's contiguous scan."""
+        candidates are one contiguous range, then the wider ones. Rows, offsets and boxes are copied in
+        that order for the C's contiguous scan."""
         with self._lock:
             if self._grid is None:
                 self._grid = False
@@ -153,7 +155,8 @@ class _Scaled:
                                             np.flatnonzero(~narrow)])
                     sizes = (self.ends - self.starts)[order]
                     rows = np.repeat(self.starts[order] - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
-                    self._grid = _Index(order, axis, reach, int(narrow.sum()), np.ascontiguousarray(low[order[:narrow.sum()], axis]),
+                    self._grid = _Index(order, axis, reach, int(narrow.sum()),
+                                        np.ascontiguousarray(low[order[:narrow.sum()], axis]),
                                         np.ascontiguousarray(self.E[rows]), np.ascontiguousarray(self.e[rows]),
                                         np.concatenate([[0], np.cumsum(sizes)]).astype(np.intc),
                                         np.ascontiguousarray(lo[order]), np.ascontiguousarray(hi[order]))
