@@ -211,8 +211,6 @@ def _cuts(w, rng, cells, pick, chunks):
     X, valid = _sample(w, rng, LO, HI, CUTS, _CUT_SAMPLES)
     _, _, steps, crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _CUT_SAMPLES, axis=0),
                                  np.repeat(R0, _CUT_SAMPLES), chunks=chunks, crossed=True)
-    if crossed is None:                     # the Python walk does not record its crossings: no cuts
-        return code, share, PL, PR
     steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _CUT_SAMPLES), 0)
     count = valid.sum(axis=1)
     crossed = np.where(valid[:, :, None], crossed.reshape(m, _CUT_SAMPLES, -1), -1)
@@ -333,7 +331,8 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
     # then cuts where walks stay long, best first, to max_cut_leaves more
     def long_walks():
         return (cells.KEY > 0) & (cells.WALK >= _CUT_STEPS)
-    cuttable = long_walks()
+    # (the candidates are the walks' crossings, which only the compiled walk records)
+    cuttable = long_walks() if kernel.AVAILABLE else np.zeros(len(cells.KEY), bool)
     most = len(cells.KEY) + max_cut_leaves
     while len(cells.KEY) < most:
         ready = np.flatnonzero(cuttable & (np.count_nonzero(cells.CUTS >= 0, axis=1) < _MAX_CUTS))
