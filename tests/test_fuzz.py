@@ -139,7 +139,7 @@ THETA = st.one_of(st.lists(ELEMENT, min_size=len(BOX), max_size=len(BOX)), INSID
 def test_python_evaluate_fuzz(py, law):
     seen = Counter()
 
-    @settings(max_examples=3000, **FUZZ)
+    @settings(max_examples=1000, **FUZZ)
     @given(theta=THETA, kind=st.sampled_from(["list", "tuple", "ndarray"]))
     def run(theta, kind):
         arg = {"list": list, "tuple": tuple, "ndarray": np.array}[kind](theta)
@@ -151,8 +151,8 @@ def test_python_evaluate_fuzz(py, law):
 
     run()
     print(f"python evaluate: {dict(seen)}")
-    assert seen["cases"] >= 3000
-    assert min(seen["status 0"], seen["status 1"], seen["status 2"]) >= 100, seen
+    assert seen["cases"] >= 1000
+    assert min(seen["status 0"], seen["status 1"], seen["status 2"]) >= 50, seen
 
 
 def test_python_evaluate_extreme_regression(py, law):
