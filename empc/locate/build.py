@@ -25,6 +25,7 @@ samples' mean (one start point a region at most).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -49,14 +50,13 @@ _TABLE_RATIO = 1.8
 _BATCH = 256
 _MAX_DEPTH = 60
 
-#: Then the leaves whose walks visit _CUT_STEPS regions or more on average (of _CUT_SAMPLES) are cut, best
-#: first, by the one of the _CUT_CANDIDATES hyperplanes those walks cross most that splits the samples most
+#: Then the leaves whose sampled walks visit _CUT_STEPS regions or more on average are cut, best first, by
+#: the one of the _CUT_CANDIDATES hyperplanes those walks cross most that splits the samples most
 #: evenly (a box's middle does not separate thin oblique regions; their facets do), to _CUT_LEAVES_PER_REGION
 #: more leaves a region, at most _MAX_CUTS on a path, while the tables stay within _CUT_RATIO of the
 #: information they hold. A cut cell's samples are the first of _OVERSAMPLE times as many in its box that
 #: satisfy its cuts; candidates are scored _CUT_PART at a time.
 _CUT_STEPS = 2.0
-_CUT_SAMPLES = 16
 _CUT_CANDIDATES = 20
 _CUT_LEAVES_PER_REGION = 4
 _MAX_CUTS = 8
@@ -136,14 +136,15 @@ def _inside_start(w, R0, LO, HI, chunks=SERIAL):
 class _Cells:
     """Cells of the k-d tree being grown: bounds, start region and point, start kind (-1 the centre, else
     its own point), depth, the parent's slot (2 node + side, -1 the root), the split priority and
-    coordinate, the estimated volume, the sampled walks' mean regions, and the cuts on the path (row codes,
-    -1 padded)."""
+    coordinate, the estimated volume, the cuts on the path (row codes, -1 padded) and the cell's own
+    (:class:`Cut`: code, left share, sides' points)."""
 
     def __init__(self, n):
         self.LO, self.HI, self.P0 = (np.zeros((0, n)) for _ in range(3))
         self.R0, self.OWN, self.DEPTH, self.SLOT = (np.zeros(0, np.int64) for _ in range(4))
-        self.KEY, self.VOL, self.WALK, self.DIM = np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+        self.KEY, self.VOL, self.DIM = np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
         self.CUTS = np.zeros((0, _MAX_CUTS), np.int64)
+        self.CUT, self.SHARE, self.PL, self.PR = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, n)), np.zeros((0, n))
 
     def add(self, **columns):
         for name, value in columns.items():
@@ -179,15 +180,16 @@ def _sample(w, rng, LO, HI, CUTS, count=_SAMPLES):
 
 
 def _score(w, weight, rng, LO, HI, P0, R0, CUTS, volume, chunks):
-    """(priority, split coordinate, mean sampled walk, longest, inside its start region) of new cells: a cell
-    inside its start region never needs a split (priority 0); another's priority is the rows a theta there
-    costs, its volume times its sampled walks' mean regions times its start region's rows; its
-    coordinate the one its crossings are most due to."""
+    """(priority, split coordinate, mean sampled walk, cut, longest, inside its start region) of new cells: a
+    cell inside its start region never needs a split (priority 0); another's priority is the rows a theta
+    there costs, its volume times its sampled walks' mean regions times its start region's rows; its
+    coordinate the one its crossings are most due to; its :class:`Cut` from the same walks, where they
+    visit _CUT_STEPS regions or more on average."""
     m, n = LO.shape
     inside, share = _inside_start(w, R0, LO, HI, chunks)
     X, valid = _sample(w, rng, LO, HI, CUTS)
-    _, _, steps, blame = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0), np.repeat(R0, _SAMPLES),
-                               blame=True, chunks=chunks)
+    _, _, steps, blame, crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0),
+                                        np.repeat(R0, _SAMPLES), blame=True, chunks=chunks, crossed=True)
     steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES), 0)
     # a walk reads about the start region's rows for each region it visits
     mean = steps.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
@@ -195,38 +197,50 @@ def _score(w, weight, rng, LO, HI, P0, R0, CUTS, volume, chunks):
     due = share + 1e-9 * weight[None, :] * (HI - LO)
     if blame is not None:
         due = due + (blame.reshape(m, _SAMPLES, n) * valid[:, :, None]).sum(axis=1)
-    return key, np.argmax(due, axis=1), mean, int(steps.max(initial=1)), inside
+    cut = Cut.none(m, n)
+    want = ~inside & (mean >= _CUT_STEPS) & (np.count_nonzero(CUTS >= 0, axis=1) < _MAX_CUTS)
+    if crossed is not None and np.any(want):
+        cut.set(want, _best_cut(w, X[want], valid[want], crossed.reshape(m, _SAMPLES, -1)[want], CUTS[want]))
+    return key, np.argmax(due, axis=1), mean, cut, int(steps.max(initial=1)), inside
 
 
-def _cuts(w, rng, cells, pick, chunks):
-    """(code, left share, left point, right point) of the cut of each picked cell: of the _CUT_CANDIDATES
-    hyperplanes its sampled walks cross most (ties to the lower), the one that splits its samples most
-    evenly (ties to the lower; code -1 where none leaves one on each side, or where the walks are short,
-    under _CUT_STEPS regions on average), and the samples' means on its two sides (points of the sides: a
-    cell is convex)."""
-    LO, HI, P0, R0, CUTS = cells.LO[pick], cells.HI[pick], cells.P0[pick], cells.R0[pick], cells.CUTS[pick]
-    m, n = LO.shape
-    code, share = np.full(m, -1, np.int64), np.zeros(m)
-    PL, PR = np.zeros((m, n)), np.zeros((m, n))
-    X, valid = _sample(w, rng, LO, HI, CUTS, _CUT_SAMPLES)
-    _, _, steps, crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _CUT_SAMPLES, axis=0),
-                                 np.repeat(R0, _CUT_SAMPLES), chunks=chunks, crossed=True)
-    steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _CUT_SAMPLES), 0)
+@dataclass
+class Cut:
+    """Each cell's cut: a row code (-1 none; its left side is the code, the right the code + 1), the share of
+    the cell on its left, and its samples' means on its two sides (points of the sides: a cell is convex)."""
+
+    code: np.ndarray
+    share: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+    @classmethod
+    def none(cls, m, n) -> Cut:
+        return cls(np.full(m, -1, np.int64), np.zeros(m), np.zeros((m, n)), np.zeros((m, n)))
+
+    def set(self, rows, other: Cut):
+        for name in ("code", "share", "left", "right"):
+            getattr(self, name)[rows] = getattr(other, name)
+
+
+def _best_cut(w, X, valid, crossed, CUTS) -> Cut:
+    """The :class:`Cut` of cells from their samples X (m, S, n; ``valid``) and the hyperplanes their walks
+    crossed (m, S, kernel.CROSSED): of the _CUT_CANDIDATES crossed most (ties to the lower), other than the
+    cells' own cuts, the one that splits the samples most evenly (ties to the lower; none where none
+    leaves a sample on each side)."""
+    m, S, n = X.shape
+    cut = Cut.none(m, n)
     count = valid.sum(axis=1)
-    crossed = np.where(valid[:, :, None], crossed.reshape(m, _CUT_SAMPLES, -1), -1)
+    crossed = np.where(valid[:, :, None], crossed, -1)
     # the (cell, hyperplane) pairs the walks cross, with their counts, less the cells' own cuts
     cell = np.broadcast_to(np.arange(m)[:, None, None], crossed.shape)[crossed >= 0]
     plane = crossed[crossed >= 0]
-    own = CUTS[cell] >= 0
-    fresh = ~np.any(own & ((CUTS[cell] >> 1) == plane[:, None]), axis=1)
-    ok = (count >= 2) & (steps.sum(axis=1) >= _CUT_STEPS * count)
-    fresh &= ok[cell]
+    fresh = ~np.any((CUTS[cell] >= 0) & ((CUTS[cell] >> 1) == plane[:, None]), axis=1)
     pair, hits = np.unique(cell[fresh] * w.plane_b.size + plane[fresh], return_counts=True)
     cell, plane = pair // w.plane_b.size, pair % w.plane_b.size
     order = np.lexsort((plane, -hits, cell))              # by cell, the most crossed first
     cell, plane = cell[order], plane[order]
-    first = np.searchsorted(cell, cell)
-    top = np.arange(len(cell)) - first < _CUT_CANDIDATES
+    top = np.arange(len(cell)) - np.searchsorted(cell, cell) < _CUT_CANDIDATES
     cell, plane = cell[top], plane[top]
     # each candidate's samples on its left, in parts of bounded memory
     left = np.zeros(len(cell), np.int64)
@@ -239,11 +253,11 @@ def _cuts(w, rng, cells, pick, chunks):
     cell, plane, balance, left = cell[order], plane[order], balance[order], left[order]
     best = np.flatnonzero((np.searchsorted(cell, cell) == np.arange(len(cell))) & (balance >= 1))
     k, j = cell[best], plane[best]
-    code[k], share[k] = 2 * j, left[best] / count[k]
-    on = (np.einsum("psl,pl->ps", X[k], w.plane_a[j]) <= w.plane_b[j][:, None])
-    for side, out in ((on & valid[k], PL), (~on & valid[k], PR)):
+    cut.code[k], cut.share[k] = 2 * j, left[best] / count[k]
+    on = np.einsum("psl,pl->ps", X[k], w.plane_a[j]) <= w.plane_b[j][:, None]
+    for side, out in ((on & valid[k], cut.left), (~on & valid[k], cut.right)):
         out[k] = np.einsum("ps,psl->pl", side, X[k]) / side.sum(axis=1)[:, None]
-    return code, share, PL, PR
+    return cut
 
 
 def _highest(key, ready, count):
@@ -278,11 +292,11 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
             if own[i] == len(points):
                 points.append(w.region_centre[r[i]].copy())
             P0[i] = w.region_centre[r[i]]
-        key, dim, mean, longest, inside = _score(w, weight, rng, LO, HI, P0, r, CUTS, volume, chunks)
+        key, dim, mean, cut, longest, inside = _score(w, weight, rng, LO, HI, P0, r, CUTS, volume, chunks)
         key = np.where(depth >= _MAX_DEPTH, 0.0, key)
         own[inside & (own < 0)] = INSIDE_CELL             # a cell in its region: no walk
         cells.add(LO=LO, HI=HI, P0=P0, R0=r, OWN=own, DEPTH=depth, SLOT=slot, KEY=key, DIM=dim, CUTS=CUTS,
-                  VOL=volume, WALK=mean)
+                  VOL=volume, CUT=cut.code, SHARE=cut.share, PL=cut.left, PR=cut.right)
         return longest
 
     def split(pick, d, volume_left, hi_left, lo_right, cuts_left, cuts_right, target, own, recentre):
@@ -328,14 +342,10 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
                                      np.full(2 * k, -1), np.zeros(2 * k, bool)))
         if tick is not None:
             tick(len(dims), len(cells.KEY), max_leaves + max_cut_leaves)
-    # then cuts where walks stay long, best first, to max_cut_leaves more
-    def long_walks():
-        return (cells.KEY > 0) & (cells.WALK >= _CUT_STEPS)
-    # (the candidates are the walks' crossings, which only the compiled walk records)
-    cuttable = long_walks() if kernel.AVAILABLE else np.zeros(len(cells.KEY), bool)
+    # then cuts where walks stay long (the cells whose scoring found one), best first, to max_cut_leaves more
     most = len(cells.KEY) + max_cut_leaves
     while len(cells.KEY) < most:
-        ready = np.flatnonzero(cuttable & (np.count_nonzero(cells.CUTS >= 0, axis=1) < _MAX_CUTS))
+        ready = np.flatnonzero((cells.KEY > 0) & (cells.CUT >= 0))
         if not len(ready):
             break
         batch = min(len(ready), most - len(cells.KEY), max(_BATCH, len(cells.KEY) // 8))
@@ -344,29 +354,20 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
         if batch < 1:
             break
         pick = _highest(cells.KEY, ready, batch)
-        code, share, PL, PR = _cuts(w, rng, cells, pick, chunks)
-        cuttable[pick[code < 0]] = False                  # no cut helps there: final
-        found = code >= 0
-        pick, code, share, PL, PR = pick[found], code[found], share[found], PL[found], PR[found]
-        if not len(pick):
-            continue
+        code, share, PL, PR = cells.CUT[pick], cells.SHARE[pick], cells.PL[pick], cells.PR[pick]
         k = len(pick)
         CUTS = cells.CUTS[pick]
         at = np.count_nonzero(CUTS >= 0, axis=1)
         cuts_left, cuts_right = CUTS.copy(), CUTS.copy()
         cuts_left[np.arange(k), at], cuts_right[np.arange(k), at] = code, code + 1
-        gone = np.zeros(len(cuttable), bool)
-        gone[pick] = True
         # the side of the parent's start keeps it; the other starts at the centre of the region that holds
         # its samples' mean
         P0, OWN = cells.P0[pick], cells.OWN[pick]
         keep_left = (P0 * w.plane_a[code >> 1]).sum(axis=1) <= w.plane_b[code >> 1]
         target = np.vstack([np.where(keep_left[:, None], P0, PL), np.where(keep_left[:, None], PR, P0)])
         own = np.concatenate([np.where(keep_left, OWN, -1), np.where(keep_left, -1, OWN)])
-        before = len(cells.KEY)
         longest = max(longest, split(pick, n + (code >> 1), share, cells.HI[pick], cells.LO[pick], cuts_left,
                                      cuts_right, target, own, np.concatenate([~keep_left, keep_left])))
-        cuttable = np.concatenate([cuttable[~gone], np.ones(len(cells.KEY) - (before - k), bool)]) & long_walks()
         if tick is not None:
             tick(len(dims), len(cells.KEY), most)
     # the leaves, numbered in the order of the cells
