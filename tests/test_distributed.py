@@ -2,7 +2,6 @@
 the serial run on a LocalCluster of 2 worker processes, a worker SIGKILLed mid-run, a task's exception
 as one line, and --dask without the extra."""
 
-import dataclasses
 import os
 import signal
 import sys
@@ -14,6 +13,7 @@ import pytest
 
 import empc
 from conftest import EXAMPLES, PROBLEMS, box_qp_in_2d, example, random_mpqp
+from test_coverage import without
 from empc import build_mpqp, solve_mpqp
 from empc.cli.main import main
 from empc.errors import DistributedError
@@ -92,7 +92,7 @@ def test_coverage_thorough_path_on_the_cluster(client, monkeypatch):
     E, e = full.feasible_set
     box = np.isclose(np.abs(E).max(axis=1), np.linalg.norm(E, axis=1))
     partition = Partition(full.problem, full.regions, (E[box], e[box]), full.stats)
-    holed = _without(partition, len(partition.regions) - 3)
+    holed = without(partition, len(partition.regions) - 3)
     sent = []
     monkeypatch.setattr(coverage, "_facet", lambda scaled, lp, i, f, facet=coverage._facet:
                         sent.append((i, f)) or facet(scaled, lp, i, f))
@@ -120,20 +120,8 @@ def test_a_worker_killed_during_the_certificate(client):
     spec = example("cartpole_2n", **{"mpc.control_horizon": 8})
     partition = solve_mpqp(build_mpqp(spec), max_regions=spec.explicit.max_regions)
     serial = certify_coverage(partition, thorough=True)
-    pids = client.run(os.getpid)
     killed = []
-
-    def kill_one_busy():
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not killed:
-            busy = [worker for worker, tasks in client.processing().items()
-                    if any(str(key).startswith("thorough_verdicts") for key in tasks)]
-            if busy:
-                os.kill(pids[busy[0]], signal.SIGKILL)
-                killed.append(time.monotonic())
-            time.sleep(0.01)
-
-    killer = threading.Thread(target=kill_one_busy)
+    killer = threading.Thread(target=kill_one_busy, args=(client, killed, 120, "thorough_verdicts"))
     killer.start()
     on_dask = certify_coverage(partition, thorough=True, client=client)
     finished = time.monotonic()
@@ -143,15 +131,18 @@ def test_a_worker_killed_during_the_certificate(client):
     client.wait_for_workers(2, timeout=60)
 
 
-def _without(partition, k):
-    """The partition with region k removed (neighbour indices renumbered)."""
-    from empc.mpqp import Partition
-
-    def renumber(neighbours):
-        return tuple(tuple(j - (j > k) for j in nb if j != k) for nb in neighbours)
-    regions = [dataclasses.replace(r, neighbours=renumber(r.neighbours))
-               for i, r in enumerate(partition.regions) if i != k]
-    return Partition(partition.problem, regions, partition.feasible_set, partition.stats)
+def kill_one_busy(client, killed, seconds, prefix=""):
+    """SIGKILL the first worker seen running a task whose key starts with ``prefix``, within ``seconds``
+    (a thread beside the run; ``killed`` gets the time)."""
+    pids = client.run(os.getpid)
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not killed:
+        busy = [worker for worker, tasks in client.processing().items()
+                if any(str(key).startswith(prefix) for key in tasks)]
+        if busy:
+            os.kill(pids[busy[0]], signal.SIGKILL)
+            killed.append(time.monotonic())
+        time.sleep(0.01)
 
 
 def test_point_location_on_the_cluster(client, monkeypatch):
@@ -216,19 +207,8 @@ def test_a_worker_killed_mid_run(client):
     spec = example("cartpole_2n", **{"mpc.control_horizon": 8})
     problem = build_mpqp(spec)
     serial = solve_mpqp(problem, max_regions=spec.explicit.max_regions)
-    pids = client.run(os.getpid)
     killed = []
-
-    def kill_one_busy():
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not killed:
-            busy = [worker for worker, tasks in client.processing().items() if tasks]
-            if busy:
-                os.kill(pids[busy[0]], signal.SIGKILL)
-                killed.append(time.monotonic())
-            time.sleep(0.01)
-
-    killer = threading.Thread(target=kill_one_busy)
+    killer = threading.Thread(target=kill_one_busy, args=(client, killed, 60))
     killer.start()
     on_dask = solve_mpqp(problem, max_regions=spec.explicit.max_regions, client=client)
     finished = time.monotonic()
