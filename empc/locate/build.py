@@ -166,7 +166,7 @@ def _sample(w, rng, LO, HI, CUTS, count=_SAMPLES):
         return X, valid
     Y = LO[cut, None, :] + (HI - LO)[cut, None, :] * rng.random((len(cut), _OVERSAMPLE * count, n))
     ok = np.ones(Y.shape[:2], bool)
-    for k in range(_MAX_CUTS):
+    for k in range(int(np.count_nonzero(CUTS[cut] >= 0, axis=1).max())):
         code = CUTS[cut, k]
         v = np.einsum("ijl,il->ij", Y, w.plane_a[code >> 1]) - w.plane_b[code >> 1][:, None]
         ok &= (code < 0)[:, None] | (np.where((code & 1)[:, None] == 1, -v, v) <= 0.0)
@@ -179,17 +179,18 @@ def _sample(w, rng, LO, HI, CUTS, count=_SAMPLES):
     return X, valid
 
 
-def _score(w, weight, rng, LO, HI, P0, R0, CUTS, volume, chunks):
+def _score(w, weight, rng, LO, HI, P0, R0, CUTS, volume, chunks, cuts=True):
     """(priority, split coordinate, mean sampled walk, cut, longest, inside its start region) of new cells: a
     cell inside its start region never needs a split (priority 0); another's priority is the rows a theta
     there costs, its volume times its sampled walks' mean regions times its start region's rows; its
     coordinate the one its crossings are most due to; its :class:`Cut` from the same walks, where they
-    visit _CUT_STEPS regions or more on average."""
+    visit _CUT_STEPS regions or more on average (with ``cuts``; else none)."""
     m, n = LO.shape
     inside, share = _inside_start(w, R0, LO, HI, chunks)
     X, valid = _sample(w, rng, LO, HI, CUTS)
-    _, _, steps, blame, crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0),
-                                        np.repeat(R0, _SAMPLES), blame=True, chunks=chunks, crossed=True)
+    _, _, steps, blame, *crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0),
+                                         np.repeat(R0, _SAMPLES), blame=True, chunks=chunks, crossed=cuts)
+    crossed = crossed[0] if cuts else None
     steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES), 0)
     # a walk reads about the start region's rows for each region it visits
     mean = steps.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
@@ -260,6 +261,25 @@ def _best_cut(w, X, valid, crossed, CUTS) -> Cut:
     return cut
 
 
+def _leaf_cuts(w, rng, cells, chunks, part=32768):
+    """Each leaf's :class:`Cut` (cells.CUT ..) where its walks, _SAMPLES new ones from its start, visit
+    _CUT_STEPS regions or more on average; ``part`` cells at a time."""
+    live = np.flatnonzero(cells.KEY > 0)
+    for a in range(0, len(live), part):
+        rows = live[a:a + part]
+        LO, HI, P0, R0, CUTS = cells.LO[rows], cells.HI[rows], cells.P0[rows], cells.R0[rows], cells.CUTS[rows]
+        m, n = LO.shape
+        X, valid = _sample(w, rng, LO, HI, CUTS)
+        _, _, steps, crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0), np.repeat(R0, _SAMPLES),
+                                     chunks=chunks, crossed=True)
+        steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES), 0)
+        want = steps.sum(axis=1) >= _CUT_STEPS * np.maximum(valid.sum(axis=1), 1)
+        if np.any(want):
+            cut = _best_cut(w, X[want], valid[want], crossed.reshape(m, _SAMPLES, -1)[want], CUTS[want])
+            at = rows[want]
+            cells.CUT[at], cells.SHARE[at], cells.PL[at], cells.PR[at] = cut.code, cut.share, cut.left, cut.right
+
+
 def _highest(key, ready, count):
     """The ``count`` cells of ``ready`` (ascending) of the highest keys, ties to the lower index, ascending
     (a stable sort's first ``count``, without sorting them all)."""
@@ -285,21 +305,21 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
     points, by_region = [], {}    # start points; region -> its centre's number (cells whose start is outside Theta_f)
     dims, children = [], []
 
-    def place(LO, HI, P0, own, recentre, r, status, depth, slot, CUTS, volume):
+    def place(LO, HI, P0, own, recentre, r, status, depth, slot, CUTS, volume, cuts=True):
         own = own.copy()
         for i in np.flatnonzero(recentre | (status != INSIDE)):
             own[i] = by_region.setdefault(int(r[i]), len(points))
             if own[i] == len(points):
                 points.append(w.region_centre[r[i]].copy())
             P0[i] = w.region_centre[r[i]]
-        key, dim, mean, cut, longest, inside = _score(w, weight, rng, LO, HI, P0, r, CUTS, volume, chunks)
+        key, dim, mean, cut, longest, inside = _score(w, weight, rng, LO, HI, P0, r, CUTS, volume, chunks, cuts)
         key = np.where(depth >= _MAX_DEPTH, 0.0, key)
         own[inside & (own < 0)] = INSIDE_CELL             # a cell in its region: no walk
         cells.add(LO=LO, HI=HI, P0=P0, R0=r, OWN=own, DEPTH=depth, SLOT=slot, KEY=key, DIM=dim, CUTS=CUTS,
                   VOL=volume, CUT=cut.code, SHARE=cut.share, PL=cut.left, PR=cut.right)
         return longest
 
-    def split(pick, d, volume_left, hi_left, lo_right, cuts_left, cuts_right, target, own, recentre):
+    def split(pick, d, volume_left, hi_left, lo_right, cuts_left, cuts_right, target, own, recentre, cuts=True):
         """Replace cells ``pick`` by nodes of dims ``d`` and their two children each (left ones first): the
         bounds, cuts and volume shares, the start points (``target``, walked to from the parent's start, of
         start kind ``own``; with ``recentre``, the centre of the region that holds it instead)."""
@@ -319,10 +339,11 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
         volume = np.concatenate([volume_left, 1.0 - volume_left]) * np.concatenate([VOL, VOL])
         return place(np.vstack([LO, lo_right]), np.vstack([hi_left, HI]), target, own, recentre, r, status,
                      np.concatenate([depth, depth]), np.concatenate([2 * nodes, 2 * nodes + 1]),
-                     np.vstack([cuts_left, cuts_right]), volume)
+                     np.vstack([cuts_left, cuts_right]), volume, cuts)
 
     longest = place(lb[None].copy(), ub[None].copy(), centre[None].copy(), np.full(1, -1), np.zeros(1, bool), r,
-                    status, np.zeros(1, np.int64), np.array([-1]), np.full((1, _MAX_CUTS), -1, np.int64), np.ones(1))
+                    status, np.zeros(1, np.int64), np.array([-1]), np.full((1, _MAX_CUTS), -1, np.int64), np.ones(1),
+                    cuts=False)
     # halvings, best first, to max_leaves
     while len(cells.KEY) < max_leaves:
         ready = np.flatnonzero(cells.KEY > 0)
@@ -339,10 +360,13 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
         cuts = cells.CUTS[pick]
         longest = max(longest, split(pick, d, np.full(k, 0.5), hi_left, lo_right, cuts, cuts,
                                      0.5 * (np.vstack([LO, lo_right]) + np.vstack([hi_left, HI])),
-                                     np.full(2 * k, -1), np.zeros(2 * k, bool)))
+                                     np.full(2 * k, -1), np.zeros(2 * k, bool), cuts=False))
         if tick is not None:
             tick(len(dims), len(cells.KEY), max_leaves + max_cut_leaves)
-    # then cuts where walks stay long (the cells whose scoring found one), best first, to max_cut_leaves more
+    # then cuts where walks stay long, best first, to max_cut_leaves more: the leaves' cuts from walks of
+    # their own, their children's from the walks that score them
+    if max_cut_leaves and kernel.AVAILABLE:
+        _leaf_cuts(w, rng, cells, chunks)
     most = len(cells.KEY) + max_cut_leaves
     while len(cells.KEY) < most:
         ready = np.flatnonzero((cells.KEY > 0) & (cells.CUT >= 0))
