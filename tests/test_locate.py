@@ -247,10 +247,6 @@ def test_each_leaf_starts_in_a_region_that_holds_its_start(case):
             cells[-(c + 1)] = (lo, hi)
             return
         d = tree.node_dim[c]
-        if d >= tree.n_theta:                 # a cut: the box stays
-            visit(tree.node_left[c], lo, hi)
-            visit(tree.node_right[c], lo, hi)
-            return
         mid = 0.5 * (lo[d] + hi[d])
         h, l2 = hi.copy(), lo.copy()
         h[d], l2[d] = mid, mid
@@ -434,67 +430,6 @@ def test_rows_with_several_neighbours_walk_in_the_generated_code(tmp_path, monke
         if checked == 2:
             break
     assert checked == 2
-
-
-def test_cuts_shorten_the_walks(built, monkeypatch):
-    # cart-pole Nu = 10: the cuts below the halvings leave fewer regions to walk than the halvings alone
-    case = built("cartpole-10")
-    thetas = box_samples(case.problem, 20000, seed=29)
-    monkeypatch.setattr(locate_build, "_CUT_STEPS", np.inf)
-    halved = build_locator(case.partition, case.Uz, case.Ut, case.u_min, case.u_max)
-    assert halved.most_cuts == 0 < case.tree.most_cuts
-    steps, halved_steps = case.tree.locate_many(thetas)[2], halved.locate_many(thetas)[2]
-    assert np.all(steps >= 0) and np.all(halved_steps >= 0)
-    assert steps.mean() < 0.9 * halved_steps.mean()
-
-
-def cut_points(tree, count, seed):
-    """Points of the box on the k-d tree's cut hyperplanes (rounded onto them, so their side is a tie
-    decided by rounding), and just either side."""
-    rng = np.random.default_rng(seed)
-    cuts = tree.node_dim[tree.node_dim >= tree.n_theta] - tree.n_theta
-    j = rng.choice(cuts, count)
-    theta = tree.box_lo + (tree.box_hi - tree.box_lo) * rng.random((count, tree.n_theta))
-    a, b = tree.plane_a[j], tree.plane_b[j]
-    on = theta - (np.einsum("ij,ij->i", a, theta) - b)[:, None] * a
-    inside = np.all((on >= tree.box_lo) & (on <= tree.box_hi), axis=1)
-    on = on[inside]
-    return np.vstack([on, on + 1e-12 * a[inside], on - 1e-12 * a[inside]])
-
-
-def test_cuts_send_theta_on_their_hyperplane_the_same_way_everywhere(tmp_path, monkeypatch):
-    # the k-d tree's cuts (hyperplanes of the regions' facets, where walks were long): at a theta on one,
-    # the compiled kernel, the Python locator, the generated C and the generated Python take the same side
-    # (one order of summation), so they walk alike and give the same law; the online QP agrees
-    monkeypatch.setattr(empc.compiler, "LOCATOR_REGIONS", 0)
-    built_locators = []
-
-    def keep(*args, **kwargs):
-        built_locators.append(build_locator(*args, **kwargs))
-        return built_locators[-1]
-    monkeypatch.setattr(empc.locate, "build_locator", keep)
-    spec = empc.load_spec(ROOT / "examples" / "cartpole_2n.toml")
-    folder = empc.compile(spec, tmp_path / "out", targets=("c", "python"))
-    tree = built_locators[-1]
-    assert tree.most_cuts >= 1 and "d >= CARTPOLE_2N_N_THETA" in (folder / "cartpole_2n.c").read_text()
-    thetas = cut_points(tree, 400, seed=23)
-    region, status, _ = tree.locate_many(thetas)
-    manifest = json.loads((folder / "manifest.json").read_text())
-    (tmp_path / "build").mkdir()
-    c = load_c(folder, tmp_path / "build", manifest)
-    generated = import_generated(folder / "cartpole_2n.py")
-    problem = empc.build_mpqp(spec)
-    for theta, r, st in zip(thetas, region, status):
-        assert tree.locate(theta) == (r, st)
-        assert c.locate(theta) == tree.region_law[r]
-        u, s = tree.evaluate(theta)
-        u_c, s_c = c.evaluate(theta)
-        u_gen, s_gen = generated.evaluate(theta)
-        assert s_c == s_gen == s == st and np.array_equal(u_c, u_gen) and np.allclose(u_c, u, rtol=0, atol=1e-12)
-    for theta in thetas[status == 0][:40]:
-        z, _ = solve_qp(problem, theta)
-        assert np.allclose(tree.evaluate(theta)[0], np.clip(problem.u0_from_z @ z + problem.u0_from_theta @ theta,
-                                                            spec.mpc.input_min, spec.mpc.input_max), atol=1e-6)
 
 
 def test_point_location_key_chooses(tmp_path):

@@ -376,7 +376,7 @@ def _tree_counts(tree) -> dict:
 
 def _walk_counts(locator) -> dict:
     return {"n_regions": str(locator.n_regions), "n_planes": str(locator.n_planes),
-            "max_steps": str(locator.max_steps), "n_cuts": int(np.count_nonzero(locator.node_dim >= locator.n_theta))}
+            "max_steps": str(locator.max_steps)}
 
 
 def _bounds(tree):

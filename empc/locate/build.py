@@ -14,18 +14,10 @@ until the tree has ``_LEAVES_PER_REGION`` leaves per region, or as many as keep 
 samples only shape the tree's speed, never its answers. The walks and cell tests of a round run on
 ``jobs`` threads (:mod:`empc.locate.parallel`) or as Dask tasks (:mod:`empc.locate.distributed`), each
 alone: the same tree for any number of jobs and on any cluster.
-
-Where halving stops, walks can stay long: a stack of thin oblique regions crosses every box. The leaves
-whose sampled walks are long are then cut, best first, by a hyperplane those walks cross (one of the
-regions' facets, so the tables hold no new reals), the one that splits their samples most evenly; a cut
-cell is its box less its cuts, and is cut again while its walks stay long (``_CUT_*`` below). The side
-that holds the parent's start keeps it; the other starts at the centre of the region that holds its
-samples' mean (one start point a region at most).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -50,20 +42,6 @@ _TABLE_RATIO = 1.8
 _BATCH = 256
 _MAX_DEPTH = 60
 
-#: Then the leaves whose sampled walks visit _CUT_STEPS regions or more on average are cut, best first, by
-#: the one of the _CUT_CANDIDATES hyperplanes those walks cross most that splits the samples most
-#: evenly (a box's middle does not separate thin oblique regions; their facets do), to _CUT_LEAVES_PER_REGION
-#: more leaves a region, at most _MAX_CUTS on a path, while the tables stay within _CUT_RATIO of the
-#: information they hold. A cut cell's samples are the first of _OVERSAMPLE times as many in its box that
-#: satisfy its cuts; candidates are scored _CUT_PART at a time.
-_CUT_STEPS = 2.0
-_CUT_CANDIDATES = 20
-_CUT_LEAVES_PER_REGION = 4
-_MAX_CUTS = 8
-_CUT_RATIO = 1.9
-_OVERSAMPLE = 8
-_CUT_PART = 65536
-
 #: The build's walks search every region past this many (a walk that long goes round in rounding).
 _BUILD_CAP = 2000
 
@@ -87,18 +65,18 @@ def walk_tables(partition):
                            region_centre=np.ascontiguousarray(regions.centers, float))
 
 
-def _walk(w, targets, starts, regions, blame=False, chunks=SERIAL, crossed=False):
+def _walk(w, targets, starts, regions, blame=False, chunks=SERIAL):
     """(end region, status, steps) of walks capped at _BUILD_CAP regions (then every region is searched: the
-    build's walks are exact); with ``blame`` also the coordinates' shares of each walk's crossings, with
-    ``crossed`` the hyperplanes of its first crossings (each None without the kernel)."""
+    build's walks are exact); with ``blame`` also the coordinates' shares of each walk's crossings (None
+    without the kernel)."""
     cap = min(w.n_regions, _BUILD_CAP)
     if kernel.AVAILABLE and chunks.remote:
-        return chunks.walk(targets, starts, regions, tol.LOCATE, cap, blame, crossed)
+        return chunks.walk(targets, starts, regions, tol.LOCATE, cap, blame)
     if kernel.AVAILABLE:
-        return kernel.walk(w, targets, starts, regions, tol.LOCATE, cap, blame, chunks, crossed)
+        return kernel.walk(w, targets, starts, regions, tol.LOCATE, cap, blame, chunks)
     out = np.array([walk(w, x, p, int(r), tol.LOCATE, cap) if np.all(np.isfinite(x)) else (r, 2, 0)
                     for x, p, r in zip(targets, starts, regions)], np.int64).reshape(-1, 3)
-    return (out[:, 0], out[:, 1], out[:, 2]) + ((None,) if blame else ()) + ((None,) if crossed else ())
+    return (out[:, 0], out[:, 1], out[:, 2]) + ((None,) if blame else ())
 
 
 def _axis_weights(w, lb, ub):
@@ -135,16 +113,12 @@ def _inside_start(w, R0, LO, HI, chunks=SERIAL):
 
 class _Cells:
     """Cells of the k-d tree being grown: bounds, start region and point, start kind (-1 the centre, else
-    its own point), depth, the parent's slot (2 node + side, -1 the root), the split priority and
-    coordinate, the estimated volume, the cuts on the path (row codes, -1 padded) and the cell's own
-    (:class:`Cut`: code, left share, sides' points)."""
+    its own point), depth, the parent's slot (2 node + side, -1 the root) and the split priority."""
 
     def __init__(self, n):
         self.LO, self.HI, self.P0 = (np.zeros((0, n)) for _ in range(3))
         self.R0, self.OWN, self.DEPTH, self.SLOT = (np.zeros(0, np.int64) for _ in range(4))
-        self.KEY, self.VOL, self.DIM = np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
-        self.CUTS = np.zeros((0, _MAX_CUTS), np.int64)
-        self.CUT, self.SHARE, self.PL, self.PR = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, n)), np.zeros((0, n))
+        self.KEY, self.DIM = np.zeros(0), np.zeros(0, np.int64)
 
     def add(self, **columns):
         for name, value in columns.items():
@@ -155,129 +129,23 @@ class _Cells:
             setattr(self, name, value[keep])
 
 
-def _sample(w, rng, LO, HI, CUTS, count=_SAMPLES):
-    """(X, valid): ``count`` points drawn in each cell (m, count, n), uniform in its box; in a cut cell the
-    first of _OVERSAMPLE times as many draws that satisfy its cuts (valid False where too few did)."""
-    m, n = LO.shape
-    X = LO[:, None, :] + (HI - LO)[:, None, :] * rng.random((m, count, n))
-    valid = np.ones((m, count), bool)
-    cut = np.flatnonzero(CUTS[:, 0] >= 0)
-    if not len(cut):
-        return X, valid
-    Y = LO[cut, None, :] + (HI - LO)[cut, None, :] * rng.random((len(cut), _OVERSAMPLE * count, n))
-    ok = np.ones(Y.shape[:2], bool)
-    for k in range(int(np.count_nonzero(CUTS[cut] >= 0, axis=1).max())):
-        code = CUTS[cut, k]
-        v = np.einsum("ijl,il->ij", Y, w.plane_a[code >> 1]) - w.plane_b[code >> 1][:, None]
-        ok &= (code < 0)[:, None] | (np.where((code & 1)[:, None] == 1, -v, v) <= 0.0)
-    rank = np.cumsum(ok, axis=1) - 1                  # the first ``count`` accepted draws of each cell
-    i, j = np.nonzero(ok & (rank < count))
-    X[cut] = Y[:, :count]
-    valid[cut] = False
-    X[cut[i], rank[i, j]] = Y[i, j]
-    valid[cut[i], rank[i, j]] = True
-    return X, valid
-
-
-def _score(w, weight, rng, LO, HI, P0, R0, CUTS, volume, chunks, cuts=True):
-    """(priority, split coordinate, mean sampled walk, cut, longest, inside its start region) of new cells: a
-    cell inside its start region never needs a split (priority 0); another's priority is the rows a theta
-    there costs, its volume times its sampled walks' mean regions times its start region's rows; its
-    coordinate the one its crossings are most due to; its :class:`Cut` from the same walks, where they
-    visit _CUT_STEPS regions or more on average (with ``cuts``; else none)."""
+def _score(w, weight, rng, LO, HI, P0, R0, volume, chunks):
+    """(priority, split coordinate, longest sampled walk, inside its start region) of new cells: a cell
+    inside its start region never needs a split (priority 0); another's priority is the rows a theta there
+    costs, its volume times its sampled walks' mean regions times its start region's rows; its
+    coordinate the one its crossings are most due to."""
     m, n = LO.shape
     inside, share = _inside_start(w, R0, LO, HI, chunks)
-    X, valid = _sample(w, rng, LO, HI, CUTS)
-    _, _, steps, blame, *crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0),
-                                         np.repeat(R0, _SAMPLES), blame=True, chunks=chunks, crossed=cuts)
-    crossed = crossed[0] if cuts else None
-    steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES), 0)
+    X = LO[:, None, :] + (HI - LO)[:, None, :] * rng.random((m, _SAMPLES, n))
+    _, _, steps, blame = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0), np.repeat(R0, _SAMPLES),
+                               blame=True, chunks=chunks)
+    steps = np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES)
     # a walk reads about the start region's rows for each region it visits
-    mean = steps.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
-    key = np.where(inside, 0.0, volume * mean * np.diff(w.region_first)[R0])
+    key = np.where(inside, 0.0, volume * steps.mean(axis=1) * np.diff(w.region_first)[R0])
     due = share + 1e-9 * weight[None, :] * (HI - LO)
     if blame is not None:
-        due = due + (blame.reshape(m, _SAMPLES, n) * valid[:, :, None]).sum(axis=1)
-    cut = Cut.none(m, n)
-    want = ~inside & (mean >= _CUT_STEPS) & (np.count_nonzero(CUTS >= 0, axis=1) < _MAX_CUTS)
-    if crossed is not None and np.any(want):
-        cut.set(want, _best_cut(w, X[want], valid[want], crossed.reshape(m, _SAMPLES, -1)[want], CUTS[want]))
-    return key, np.argmax(due, axis=1), mean, cut, int(steps.max(initial=1)), inside
-
-
-@dataclass
-class Cut:
-    """Each cell's cut: a row code (-1 none; its left side is the code, the right the code + 1), the share of
-    the cell on its left, and its samples' means on its two sides (points of the sides: a cell is convex)."""
-
-    code: np.ndarray
-    share: np.ndarray
-    left: np.ndarray
-    right: np.ndarray
-
-    @classmethod
-    def none(cls, m, n) -> Cut:
-        return cls(np.full(m, -1, np.int64), np.zeros(m), np.zeros((m, n)), np.zeros((m, n)))
-
-    def set(self, rows, other: Cut):
-        for name in ("code", "share", "left", "right"):
-            getattr(self, name)[rows] = getattr(other, name)
-
-
-def _best_cut(w, X, valid, crossed, CUTS) -> Cut:
-    """The :class:`Cut` of cells from their samples X (m, S, n; ``valid``) and the hyperplanes their walks
-    crossed (m, S, kernel.CROSSED): of the _CUT_CANDIDATES crossed most (ties to the lower), other than the
-    cells' own cuts, the one that splits the samples most evenly (ties to the lower; none where none
-    leaves a sample on each side)."""
-    m, S, n = X.shape
-    cut = Cut.none(m, n)
-    count = valid.sum(axis=1)
-    crossed = np.where(valid[:, :, None], crossed, -1)
-    # the (cell, hyperplane) pairs the walks cross, with their counts, less the cells' own cuts
-    cell = np.broadcast_to(np.arange(m)[:, None, None], crossed.shape)[crossed >= 0]
-    plane = crossed[crossed >= 0]
-    fresh = ~np.any((CUTS[cell] >= 0) & ((CUTS[cell] >> 1) == plane[:, None]), axis=1)
-    pair, hits = np.unique(cell[fresh] * w.plane_b.size + plane[fresh], return_counts=True)
-    cell, plane = pair // w.plane_b.size, pair % w.plane_b.size
-    order = np.lexsort((plane, -hits, cell))              # by cell, the most crossed first
-    cell, plane = cell[order], plane[order]
-    top = np.arange(len(cell)) - np.searchsorted(cell, cell) < _CUT_CANDIDATES
-    cell, plane = cell[top], plane[top]
-    # each candidate's samples on its left, in parts of bounded memory
-    left = np.zeros(len(cell), np.int64)
-    for a in range(0, len(cell), _CUT_PART):
-        c, j = cell[a:a + _CUT_PART], plane[a:a + _CUT_PART]
-        on = np.einsum("psl,pl->ps", X[c], w.plane_a[j]) <= w.plane_b[j][:, None]
-        left[a:a + _CUT_PART] = (on & valid[c]).sum(axis=1)
-    balance = np.minimum(left, count[cell] - left)
-    order = np.lexsort((plane, -balance, cell))           # by cell, the most even first
-    cell, plane, balance, left = cell[order], plane[order], balance[order], left[order]
-    best = np.flatnonzero((np.searchsorted(cell, cell) == np.arange(len(cell))) & (balance >= 1))
-    k, j = cell[best], plane[best]
-    cut.code[k], cut.share[k] = 2 * j, left[best] / count[k]
-    on = np.einsum("psl,pl->ps", X[k], w.plane_a[j]) <= w.plane_b[j][:, None]
-    for side, out in ((on & valid[k], cut.left), (~on & valid[k], cut.right)):
-        out[k] = np.einsum("ps,psl->pl", side, X[k]) / side.sum(axis=1)[:, None]
-    return cut
-
-
-def _leaf_cuts(w, rng, cells, chunks, part=32768):
-    """Each leaf's :class:`Cut` (cells.CUT ..) where its walks, _SAMPLES new ones from its start, visit
-    _CUT_STEPS regions or more on average; ``part`` cells at a time."""
-    live = np.flatnonzero(cells.KEY > 0)
-    for a in range(0, len(live), part):
-        rows = live[a:a + part]
-        LO, HI, P0, R0, CUTS = cells.LO[rows], cells.HI[rows], cells.P0[rows], cells.R0[rows], cells.CUTS[rows]
-        m, n = LO.shape
-        X, valid = _sample(w, rng, LO, HI, CUTS)
-        _, _, steps, crossed = _walk(w, X.reshape(-1, n), np.repeat(P0, _SAMPLES, axis=0), np.repeat(R0, _SAMPLES),
-                                     chunks=chunks, crossed=True)
-        steps = np.where(valid, np.where(steps < 0, w.n_regions, steps).reshape(m, _SAMPLES), 0)
-        want = steps.sum(axis=1) >= _CUT_STEPS * np.maximum(valid.sum(axis=1), 1)
-        if np.any(want):
-            cut = _best_cut(w, X[want], valid[want], crossed.reshape(m, _SAMPLES, -1)[want], CUTS[want])
-            at = rows[want]
-            cells.CUT[at], cells.SHARE[at], cells.PL[at], cells.PR[at] = cut.code, cut.share, cut.left, cut.right
+        due = due + blame.reshape(m, _SAMPLES, n).sum(axis=1)
+    return key, np.argmax(due, axis=1), int(steps.max(initial=1)), inside
 
 
 def _highest(key, ready, count):
@@ -291,109 +159,59 @@ def _highest(key, ready, count):
     return np.sort(np.concatenate([above, ready[k == cut][:count - len(above)]]))
 
 
-def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, chunks=SERIAL):
-    """The k-d tree over the box [lb, ub] of at most about ``max_leaves`` leaves from halvings and
-    ``max_cut_leaves`` more from cuts, while ``cut_room(nodes, leaves, start points)`` allows that many more
-    (module docstring): (node_dim, node_left, node_right, leaf_region, leaf_start, start_point, longest
-    sampled walk)."""
+def grow(w, lb, ub, max_leaves, *, tick=None, chunks=SERIAL):
+    """The k-d tree over the box [lb, ub] of at most about ``max_leaves`` leaves (module docstring):
+    (node_dim, node_left, node_right, leaf_region, leaf_start, start_point, longest sampled walk)."""
     n = len(lb)
     rng = np.random.default_rng(0)
     weight = _axis_weights(w, lb, ub) / (ub - lb)
     centre = 0.5 * (lb + ub)
     r, status, _ = _walk(w, centre[None], w.region_centre[:1], np.zeros(1, np.int64), chunks=chunks)
     cells = _Cells(n)
-    points, by_region = [], {}    # start points; region -> its centre's number (cells whose start is outside Theta_f)
-    dims, children = [], []
+    starts = {}                 # region -> its start point's number (cells whose centre is outside Theta_f)
 
-    def place(LO, HI, P0, own, recentre, r, status, depth, slot, CUTS, volume, cuts=True):
-        own = own.copy()
-        for i in np.flatnonzero(recentre | (status != INSIDE)):
-            own[i] = by_region.setdefault(int(r[i]), len(points))
-            if own[i] == len(points):
-                points.append(w.region_centre[r[i]].copy())
+    def place(LO, HI, r, status, depth, slot):
+        own = np.full(len(r), -1, np.int64)
+        P0 = 0.5 * (LO + HI)
+        for i in np.flatnonzero(status != INSIDE):
+            own[i] = starts.setdefault(int(r[i]), len(starts))
             P0[i] = w.region_centre[r[i]]
-        key, dim, mean, cut, longest, inside = _score(w, weight, rng, LO, HI, P0, r, CUTS, volume, chunks, cuts)
+        key, dim, longest, inside = _score(w, weight, rng, LO, HI, P0, r, 0.5 ** depth, chunks)
         key = np.where(depth >= _MAX_DEPTH, 0.0, key)
         own[inside & (own < 0)] = INSIDE_CELL             # a cell in its region: no walk
-        cells.add(LO=LO, HI=HI, P0=P0, R0=r, OWN=own, DEPTH=depth, SLOT=slot, KEY=key, DIM=dim, CUTS=CUTS,
-                  VOL=volume, CUT=cut.code, SHARE=cut.share, PL=cut.left, PR=cut.right)
+        cells.add(LO=LO, HI=HI, P0=P0, R0=r, OWN=own, DEPTH=depth, SLOT=slot, KEY=key, DIM=dim)
         return longest
 
-    def split(pick, d, volume_left, hi_left, lo_right, cuts_left, cuts_right, target, own, recentre, cuts=True):
-        """Replace cells ``pick`` by nodes of dims ``d`` and their two children each (left ones first): the
-        bounds, cuts and volume shares, the start points (``target``, walked to from the parent's start, of
-        start kind ``own``; with ``recentre``, the centre of the region that holds it instead)."""
-        k = len(pick)
-        nodes = len(dims) + np.arange(k)
-        dims.extend(d.tolist())
-        for node, slot in zip(nodes, cells.SLOT[pick]):
-            children.append([0, 0])
-            if slot >= 0:
-                children[slot >> 1][slot & 1] = int(node)
-        LO, HI, P0, R0 = cells.LO[pick], cells.HI[pick], cells.P0[pick], cells.R0[pick]
-        depth, VOL = cells.DEPTH[pick] + 1, cells.VOL[pick]
-        keep = np.ones(len(cells.KEY), bool)
-        keep[pick] = False
-        cells.take(keep)
-        r, status, _ = _walk(w, target, np.vstack([P0, P0]), np.concatenate([R0, R0]), chunks=chunks)
-        volume = np.concatenate([volume_left, 1.0 - volume_left]) * np.concatenate([VOL, VOL])
-        return place(np.vstack([LO, lo_right]), np.vstack([hi_left, HI]), target, own, recentre, r, status,
-                     np.concatenate([depth, depth]), np.concatenate([2 * nodes, 2 * nodes + 1]),
-                     np.vstack([cuts_left, cuts_right]), volume, cuts)
-
-    longest = place(lb[None].copy(), ub[None].copy(), centre[None].copy(), np.full(1, -1), np.zeros(1, bool), r,
-                    status, np.zeros(1, np.int64), np.array([-1]), np.full((1, _MAX_CUTS), -1, np.int64), np.ones(1),
-                    cuts=False)
-    # halvings, best first, to max_leaves
+    longest = place(lb[None].copy(), ub[None].copy(), r, status, np.zeros(1, np.int64), np.array([-1]))
+    dims, children = [], []
     while len(cells.KEY) < max_leaves:
         ready = np.flatnonzero(cells.KEY > 0)
         if not len(ready):
             break
         batch = min(len(ready), max(1, (max_leaves - len(cells.KEY))), max(_BATCH, len(cells.KEY) // 8))
         pick = _highest(cells.KEY, ready, batch)
-        k, d = len(pick), cells.DIM[pick]
-        LO, HI = cells.LO[pick], cells.HI[pick]
+        k = len(pick)
+        nodes = len(dims) + np.arange(k)
+        d = cells.DIM[pick]
+        dims.extend(d.tolist())
+        for node, slot in zip(nodes, cells.SLOT[pick]):
+            children.append([0, 0])
+            if slot >= 0:
+                children[slot >> 1][slot & 1] = int(node)
+        LO, HI, P0, R0, depth = cells.LO[pick], cells.HI[pick], cells.P0[pick], cells.R0[pick], cells.DEPTH[pick] + 1
         mid = 0.5 * (LO[np.arange(k), d] + HI[np.arange(k), d])
         hi_left, lo_right = HI.copy(), LO.copy()
         hi_left[np.arange(k), d] = mid
         lo_right[np.arange(k), d] = mid
-        cuts = cells.CUTS[pick]
-        longest = max(longest, split(pick, d, np.full(k, 0.5), hi_left, lo_right, cuts, cuts,
-                                     0.5 * (np.vstack([LO, lo_right]) + np.vstack([hi_left, HI])),
-                                     np.full(2 * k, -1), np.zeros(2 * k, bool), cuts=False))
+        keep = np.ones(len(cells.KEY), bool)
+        keep[pick] = False
+        cells.take(keep)
+        LO2, HI2 = np.vstack([LO, lo_right]), np.vstack([hi_left, HI])
+        r, status, _ = _walk(w, 0.5 * (LO2 + HI2), np.vstack([P0, P0]), np.concatenate([R0, R0]), chunks=chunks)
+        longest = max(longest, place(LO2, HI2, r, status, np.concatenate([depth, depth]),
+                                     np.concatenate([2 * nodes, 2 * nodes + 1])))
         if tick is not None:
-            tick(len(dims), len(cells.KEY), max_leaves + max_cut_leaves)
-    # then cuts where walks stay long, best first, to max_cut_leaves more: the leaves' cuts from walks of
-    # their own, their children's from the walks that score them
-    if max_cut_leaves and kernel.AVAILABLE:
-        _leaf_cuts(w, rng, cells, chunks)
-    most = len(cells.KEY) + max_cut_leaves
-    while len(cells.KEY) < most:
-        ready = np.flatnonzero((cells.KEY > 0) & (cells.CUT >= 0))
-        if not len(ready):
-            break
-        batch = min(len(ready), most - len(cells.KEY), max(_BATCH, len(cells.KEY) // 8))
-        if cut_room is not None:
-            batch = min(batch, cut_room(len(dims), len(cells.KEY), len(points)))
-        if batch < 1:
-            break
-        pick = _highest(cells.KEY, ready, batch)
-        code, share, PL, PR = cells.CUT[pick], cells.SHARE[pick], cells.PL[pick], cells.PR[pick]
-        k = len(pick)
-        CUTS = cells.CUTS[pick]
-        at = np.count_nonzero(CUTS >= 0, axis=1)
-        cuts_left, cuts_right = CUTS.copy(), CUTS.copy()
-        cuts_left[np.arange(k), at], cuts_right[np.arange(k), at] = code, code + 1
-        # the side of the parent's start keeps it; the other starts at the centre of the region that holds
-        # its samples' mean
-        P0, OWN = cells.P0[pick], cells.OWN[pick]
-        keep_left = (P0 * w.plane_a[code >> 1]).sum(axis=1) <= w.plane_b[code >> 1]
-        target = np.vstack([np.where(keep_left[:, None], P0, PL), np.where(keep_left[:, None], PR, P0)])
-        own = np.concatenate([np.where(keep_left, OWN, -1), np.where(keep_left, -1, OWN)])
-        longest = max(longest, split(pick, n + (code >> 1), share, cells.HI[pick], cells.LO[pick], cuts_left,
-                                     cuts_right, target, own, np.concatenate([~keep_left, keep_left])))
-        if tick is not None:
-            tick(len(dims), len(cells.KEY), most)
+            tick(len(dims), len(cells.KEY), max_leaves)
     # the leaves, numbered in the order of the cells
     for leaf, slot in enumerate(cells.SLOT):
         if slot >= 0:
@@ -402,12 +220,13 @@ def grow(w, lb, ub, max_leaves, *, max_cut_leaves=0, cut_room=None, tick=None, c
     left = np.array([c[0] for c in children], np.int64)
     right = np.array([c[1] for c in children], np.int64)
     used = np.unique(cells.OWN[cells.OWN >= 0])                # start points of the leaves, renumbered
-    renumber = np.full(len(points), -1, np.int64)
+    renumber = np.full(len(starts), -1, np.int64)
     renumber[used] = np.arange(len(used))
     leaf_start = cells.OWN.copy()
     leaf_start[cells.OWN >= 0] = renumber[cells.OWN[cells.OWN >= 0]]
-    start_point = np.array(points, float).reshape(-1, n)[used]
-    return dims, left, right, cells.R0.copy(), leaf_start, start_point, longest
+    by_number = np.array(sorted(starts, key=starts.get), np.int64)
+    points = w.region_centre[by_number].reshape(-1, n)[used]
+    return dims, left, right, cells.R0.copy(), leaf_start, points, longest
 
 
 def _chunks(jobs, client, w):
@@ -448,9 +267,9 @@ def locator(partition, laws, *, max_table_bytes=None, real_size=8, tick=None, jo
 
     multi = MultiNeighbours.of(w.nbr_first)
 
-    def size(nodes, leaves, points=0):
+    def size(nodes, leaves):
         return table_bytes(len(lb), laws.F.shape[1], len(laws.g), w.n_regions, len(w.plane_b), len(w.row_code),
-                           multi, nodes, leaves, points, real_size)
+                           multi, nodes, leaves, 0, real_size)
 
     def check(nodes, leaves):
         if max_table_bytes is not None:
@@ -470,16 +289,9 @@ def locator(partition, laws, *, max_table_bytes=None, real_size=8, tick=None, jo
     max_leaves = max(_MIN_LEAVES, min(int(_LEAVES_PER_REGION * w.n_regions), int(room)))
     if tick is not None:
         tick(0, 0, 0)                           # the tables are built (seconds for 10^5 regions)
-    limit = min(_CUT_RATIO * info, max_table_bytes if max_table_bytes is not None else np.inf)
-    per_cut = size(1, 1, 1) - size(0, 0, 0)          # a node, a leaf and a start point
-
-    def cut_room(nodes, leaves, points):
-        return int(max(0.0, limit - size(nodes, leaves, points)) // per_cut)
-
     with _chunks(jobs, client, w) as chunks:
-        dims, left, right, leaf_region, leaf_start, start_point, longest = grow(
-            w, lb, ub, max_leaves, max_cut_leaves=int(_CUT_LEAVES_PER_REGION * w.n_regions), cut_room=cut_room,
-            tick=on_level, chunks=chunks)
+        dims, left, right, leaf_region, leaf_start, start_point, longest = grow(w, lb, ub, max_leaves, tick=on_level,
+                                                                                chunks=chunks)
     dims, left, right = preorder(dims, left, right)
     return Locator(box_lo=lb, box_hi=ub, node_dim=dims, node_left=left, node_right=right,
                    root=0 if len(dims) else -1, leaf_region=leaf_region, leaf_start=leaf_start,

@@ -30,9 +30,9 @@ MIN_REMOTE = 32768
 PARTS_PER_WORKER = 2
 
 
-def walk_part(w, theta, start, start_region, margin, max_steps, blame, crossed=False):
+def walk_part(w, theta, start, start_region, margin, max_steps, blame):
     """The task: :func:`empc.locate.kernel.walk` of some rows on the worker's copy of the tables."""
-    return kernel.walk(w, theta, start, start_region, margin, max_steps, blame, crossed=crossed)
+    return kernel.walk(w, theta, start, start_region, margin, max_steps, blame)
 
 
 def inside_part(w, start_region, lo, hi, margin):
@@ -58,10 +58,10 @@ class DaskChunks:
             self.workers = max(1, len(client.nthreads()))
             self.data = client.scatter(w, broadcast=True)
 
-    def walk(self, theta, start, start_region, margin, max_steps, blame=False, crossed=False):
-        """(region, status, steps[, shares][, crossed]) of the walks, as :func:`empc.locate.kernel.walk`."""
-        parts = self._run(walk_part, (theta, start, start_region), (margin, max_steps, blame, crossed),
-                          lambda *rows: kernel.walk(self.w, *rows, margin, max_steps, blame, crossed=crossed))
+    def walk(self, theta, start, start_region, margin, max_steps, blame=False):
+        """(region, status, steps[, shares]) of the walks, as :func:`empc.locate.kernel.walk`."""
+        parts = self._run(walk_part, (theta, start, start_region), (margin, max_steps, blame),
+                          lambda *rows: kernel.walk(self.w, *rows, margin, max_steps, blame))
         return tuple(np.concatenate(column) for column in zip(*parts))
 
     def inside(self, start_region, lo, hi, margin):

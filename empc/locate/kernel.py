@@ -14,7 +14,7 @@ from empc.native import Function, load, params
 _LOCATE_FUNCTIONS = (
     Function("walk_batch", ctypes.c_int, params(
         "count:i, n:i, theta:p, start:p, start_region:p, A:p, b:p, code:p, first:p, nbr_first:p, nbr:p, "
-        "n_regions:q, margin:d, max_steps:i, region:p, status:p, steps:p, blame:p, crossed:p")),
+        "n_regions:q, margin:d, max_steps:i, region:p, status:p, steps:p, blame:p")),
     Function("locate_batch", ctypes.c_int, params(
         "count:i, n:i, theta:p, box_lo:p, box_hi:p, node_dim:p, node_left:p, node_right:p, root:q, "
         "leaf_region:p, leaf_start:p, start_point:p, A:p, b:p, code:p, first:p, nbr_first:p, nbr:p, "
@@ -50,31 +50,24 @@ def _walls(w):
     return kept, [*map(_p, kept), int(w.n_regions)]
 
 
-#: The hyperplanes a walk records crossing (locate.h's WALK_CROSSED).
-CROSSED = 16
-
-
-def walk(w, theta, start, start_region, margin, max_steps, blame=False, chunks=SERIAL, crossed=False):
+def walk(w, theta, start, start_region, margin, max_steps, blame=False, chunks=SERIAL):
     """(region, status, steps) of walks from ``start`` (rows) in ``start_region`` to ``theta`` (rows), and
-    with ``blame`` each walk's crossings shared out to the coordinates (count, n), with ``crossed`` the
-    hyperplanes of its first CROSSED crossings (count, CROSSED; -1 padded); on ``chunks``' threads."""
+    with ``blame`` each walk's crossings shared out to the coordinates (count, n); on ``chunks``' threads."""
     theta, start, start_region = _reals(theta), _reals(start), _ints(start_region)
     count, n = theta.shape
     region, status, steps = np.empty(count, np.int64), np.empty(count, np.intc), np.empty(count, np.intc)
     shares = np.zeros((count, n)) if blame else None
-    planes = np.empty((count, CROSSED), np.int64) if crossed else None
     _kept, walls = _walls(w)  # _kept holds the contiguous copies alive through the call
 
     def fill(a, b):
         if _LIB.walk_batch(b - a, n, _p(theta) + 8 * a * n, _p(start) + 8 * a * n, _p(start_region) + 8 * a,
                            *walls[:-1], walls[-1], margin, int(max_steps), _p(region) + 8 * a,
                            _p(status) + _INT * a, _p(steps) + _INT * a,
-                           None if shares is None else _p(shares) + 8 * a * n,
-                           None if planes is None else _p(planes) + 8 * a * CROSSED) < 0:
+                           None if shares is None else _p(shares) + 8 * a * n) < 0:
             raise MemoryError("walk_batch: out of memory")
 
     chunks.run(fill, count)
-    return (region, status, steps) + ((shares,) if blame else ()) + ((planes,) if crossed else ())
+    return (region, status, steps, shares) if blame else (region, status, steps)
 
 
 def inside(w, start_region, lo, hi, margin, chunks=SERIAL):

@@ -36,10 +36,7 @@ class Locator(LawSizes):
     """A k-d tree of start points and the walk tables of a partition's first-input law.
 
     The k-d tree: node c halves its cell (the root's is [box_lo, box_hi]) at the middle of coordinate
-    ``d = node_dim[c]``; theta goes to ``node_left[c]`` when ``theta[d] <= (lo[d] + hi[d]) / 2``. A node
-    ``d = n_theta + j`` cuts its cell by hyperplane j instead (left: ``plane_a[j] @ theta <= plane_b[j]``), the
-    box unchanged: a cell is its box less the cuts on its path, and a cut cell's walk starts from a point of
-    its own (where long walks cross thin regions, a region's facet separates them; a box's middle cannot). A child (and
+    ``node_dim[c]``; theta goes to ``node_left[c]`` when ``theta[d] <= (lo[d] + hi[d]) / 2``. A child (and
     ``root``) c >= 0 is a node (nodes in pre-order, root 0), c < 0 the leaf -(c + 1). Leaf l's walk starts
     in region ``leaf_region[l]``, from the centre of the leaf's cell if ``leaf_start[l] < 0``, else from
     ``start_point[leaf_start[l]]`` (a point of the region, for a cell whose centre is outside Theta_f);
@@ -89,9 +86,9 @@ class Locator(LawSizes):
         node = children >= 0
         if (np.any(children[node] <= parents[node]) or np.any(children[node] >= m) or np.any(children < -L)
                 or not (self.root == 0 if m else self.root == -1) or np.any(self.node_dim < 0)
-                or np.any(self.node_dim >= n + len(self.plane_b))):
+                or np.any(self.node_dim >= n)):
             raise ValueError("Locator: a child must be a later node or a leaf -(l + 1), l < n_leaves; root node 0 "
-                             "(leaf 0 without nodes); node_dim a coordinate or n_theta + a hyperplane")
+                             "(leaf 0 without nodes); node_dim a coordinate")
         for name, first, count in (("region_first", self.region_first, len(self.row_code)),
                                    ("nbr_first", self.nbr_first, len(self.nbr))):
             if first[0] != 0 or first[-1] != count or np.any(np.diff(first) < 0):
@@ -137,24 +134,12 @@ class Locator(LawSizes):
         """The most halvings on a root-to-leaf path of the k-d tree (0 without nodes)."""
         if not self.n_nodes:
             return 0
-        return int(self._levels[0].max())
-
-    @cached_property
-    def most_cuts(self) -> int:
-        """The most hyperplane cuts on a root-to-leaf path (a dot product each)."""
-        return int(self._levels[1].max(initial=0))
-
-    @cached_property
-    def _levels(self) -> tuple[np.ndarray, np.ndarray]:
-        """Each node's level (root 1) and cuts on its path, itself included."""
         level = np.ones(self.n_nodes, np.int64)
-        cuts = (self.node_dim >= self.n_theta).astype(np.int64)
         for i in range(self.n_nodes):             # pre-order: parents before children
             for child in (self.node_left[i], self.node_right[i]):
                 if child >= 0:
                     level[child] = level[i] + 1
-                    cuts[child] += cuts[i]
-        return level, cuts
+        return int(level.max())
 
     @property
     def most_rows(self) -> int:
@@ -173,11 +158,9 @@ class Locator(LawSizes):
                           self.n_rows if indices else None, real_size)
 
     def worst_case_multiply_adds(self) -> int:
-        """Multiply-adds of the cuts on the descent's path and of a walk at its step cap: two rows per
-        region row on each of ``max_steps`` regions of the most rows, and the law (the search past the cap
-        is not counted)."""
-        return ((self.most_cuts + 2 * self.max_steps * self.most_rows) * self.n_theta
-                + self.nu * self.n_theta)
+        """Multiply-adds of a walk at its step cap: two rows per region row on each of ``max_steps``
+        regions of the most rows, and the law (the search past the cap is not counted)."""
+        return 2 * self.max_steps * self.most_rows * self.n_theta + self.nu * self.n_theta
 
     # -- evaluation --------------------------------------------------------------------------------
 
@@ -185,13 +168,9 @@ class Locator(LawSizes):
         """(p0, region, done) of the leaf theta reaches: the walk's start point and region, and whether
         theta is in that region already (its cell lies in the region and theta in the box)."""
         lo, hi = self.box_lo.copy(), self.box_hi.copy()
-        n = len(lo)
         c = self.root
         while c >= 0:
             d = self.node_dim[c]
-            if d >= n:
-                c = self.node_left[c] if cut_value(self, d - n, theta) <= 0.0 else self.node_right[c]
-                continue
             mid = 0.5 * (lo[d] + hi[d])
             if theta[d] <= mid:
                 hi[d], c = mid, self.node_left[c]
@@ -296,15 +275,6 @@ def info_bytes(n_theta, nu, n_laws, n_regions, n_planes, n_rows=None, real_size=
     (a signed hyperplane index each) and its law (``n_rows`` None: the reals alone)."""
     reals = real_size * (n_laws * nu + n_planes) * (n_theta + 1)
     return reals if n_rows is None else reals + _INDEX_BYTES * (n_rows + n_regions)
-
-
-def cut_value(w, j, x) -> float:
-    """a_j'x - b_j, summed in order as locate.c's cut_value and the generated code (a cut's side is the
-    same in all of them)."""
-    s = 0.0
-    for a_l, x_l in zip(w.plane_a[j], x):
-        s += float(a_l) * float(x_l)
-    return s - float(w.plane_b[j])
 
 
 def _rows(w, r, x):

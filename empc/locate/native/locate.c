@@ -12,12 +12,10 @@
  * (the step cap is for rounding); past the cap every region is searched. The build asks each walk which
  * coordinates its crossings are due to (blame), to halve cells where that removes the most.
  *
- * The descent: a k-d tree whose node c halves its cell [lo, hi] at the middle of coordinate node_dim[c],
- * or, for node_dim[c] = n + j, cuts it by hyperplane j (left: a_j'theta <= b_j; the box stays). A child
- * c >= 0 is a node, c < 0 the leaf -(c + 1), whose walk starts in leaf_region from the cell's centre
- * (leaf_start < 0) or from start_point[leaf_start]; a leaf_start of INSIDE_CELL marks a cell that lies in
- * its region, where a theta in the box needs no walk. The build records the hyperplanes a walk crosses
- * (crossed), to cut cells where walks stay long.
+ * The descent: a k-d tree whose node c halves its cell [lo, hi] at the middle of coordinate node_dim[c];
+ * a child c >= 0 is a node, c < 0 the leaf -(c + 1), whose walk starts in leaf_region from the cell's
+ * centre (leaf_start < 0) or from start_point[leaf_start] (a cell whose centre is outside Theta_f); a
+ * leaf_start of INSIDE_CELL marks a cell that lies in its region, where a theta in the box needs no walk.
  *
  * The library is loaded with ctypes; the module init only makes it importable.
  */
@@ -35,15 +33,6 @@ static double row_value(int n, const double *A, const double *b, int64_t code, c
     double s = -b[j];
     for (int l = 0; l < n; l++) s += a[l] * x[l];
     return (code & 1) ? -s : s;
-}
-
-/* a_j'x - b_j summed as the generated code does (a cut's side is the same in all of them). */
-static double cut_value(int n, const double *A, const double *b, int64_t j, const double *x)
-{
-    const double *a = A + (size_t)j * n;
-    double s = 0.0;
-    for (int l = 0; l < n; l++) s += a[l] * x[l];
-    return s - b[j];
 }
 
 static double worst_row(int n, const double *A, const double *b, const int64_t *code, const int64_t *first,
@@ -83,11 +72,9 @@ static void add_blame(int n, const double *A, int64_t code, const double *theta,
 
 static int64_t walk(int n, const double *theta, const double *p0, int64_t r, const double *A, const double *b,
                     const int64_t *code, const int64_t *first, const int64_t *nbr_first, const int64_t *nbr,
-                    int64_t n_regions, double margin, int max_steps, double *x, double *blame, int64_t *crossed,
-                    int *status, int *steps)
+                    int64_t n_regions, double margin, int max_steps, double *x, double *blame, int *status,
+                    int *steps)
 {
-    if (crossed != NULL)
-        for (int k = 0; k < WALK_CROSSED; k++) crossed[k] = -1;
     for (int step = 1; step <= max_steps; step++) {
         int64_t out = -1;
         double t_out = INFINITY;
@@ -104,7 +91,6 @@ static int64_t walk(int n, const double *theta, const double *p0, int64_t r, con
         }
         const int64_t k0 = nbr_first[out], k1 = nbr_first[out + 1];
         if (blame != NULL && k0 != k1) add_blame(n, A, code[out], theta, p0, blame);
-        if (crossed != NULL && step <= WALK_CROSSED) crossed[step - 1] = code[out] >> 1;
         if (k0 == k1) {
             *status = WALK_OUTSIDE, *steps = step;
             return r;
@@ -141,7 +127,7 @@ static int in_box(int n, const double *x, const double *lo, const double *hi)
 int walk_batch(int count, int n, const double *theta, const double *start, const int64_t *start_region,
                const double *A, const double *b, const int64_t *code, const int64_t *first,
                const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
-               int64_t *region, int *status, int *steps, double *blame, int64_t *crossed)
+               int64_t *region, int *status, int *steps, double *blame)
 {
     double *x = malloc((size_t)n * sizeof(double));
     if (x == NULL) return -1;
@@ -152,8 +138,8 @@ int walk_batch(int count, int n, const double *theta, const double *start, const
             continue;
         }
         region[k] = walk(n, th, start + (size_t)k * n, start_region[k], A, b, code, first, nbr_first, nbr,
-                         n_regions, margin, max_steps, x, blame == NULL ? NULL : blame + (size_t)k * n,
-                         crossed == NULL ? NULL : crossed + (size_t)k * WALK_CROSSED, status + k, steps + k);
+                         n_regions, margin, max_steps, x, blame == NULL ? NULL : blame + (size_t)k * n, status + k,
+                         steps + k);
     }
     free(x);
     return 0;
@@ -179,10 +165,6 @@ int locate_batch(int count, int n, const double *theta, const double *box_lo, co
         int64_t c = root;
         while (c >= 0) {
             const int64_t d = node_dim[c];
-            if (d >= n) {                   /* hyperplane d - n: left on its left side */
-                c = cut_value(n, A, b, d - n, th) <= 0.0 ? node_left[c] : node_right[c];
-                continue;
-            }
             const double mid = 0.5 * (lo[d] + hi[d]);
             if (th[d] <= mid) hi[d] = mid, c = node_left[c];
             else lo[d] = mid, c = node_right[c];
@@ -198,7 +180,7 @@ int locate_batch(int count, int n, const double *theta, const double *box_lo, co
             p0 = lo;
         }
         region[k] = walk(n, th, p0, r, A, b, code, first, nbr_first, nbr, n_regions, margin, max_steps, x,
-                         NULL, NULL, status + k, steps + k);
+                         NULL, status + k, steps + k);
     }
     free(x);
     return 0;

@@ -12,16 +12,13 @@
 /* leaf_start of a cell that lies in its region (empc/locate/model.py's INSIDE_CELL). */
 #define INSIDE_CELL (-2)
 
-/* The hyperplanes a walk records crossing, the first this many (crossed: -1 padded; the build's cuts). */
-#define WALK_CROSSED 16
-
 /* A walk's counted regions when it ended by the search of every region (the step cap was hit). */
 #define WALK_SEARCHED (-1)
 
 int walk_batch(int count, int n, const double *theta, const double *start, const int64_t *start_region,
                const double *A, const double *b, const int64_t *code, const int64_t *first,
                const int64_t *nbr_first, const int64_t *nbr, int64_t n_regions, double margin, int max_steps,
-               int64_t *region, int *status, int *steps, double *blame, int64_t *crossed);
+               int64_t *region, int *status, int *steps, double *blame);
 
 int locate_batch(int count, int n, const double *theta, const double *box_lo, const double *box_hi,
                  const int64_t *node_dim, const int64_t *node_left, const int64_t *node_right, int64_t root,
