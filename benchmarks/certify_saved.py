@@ -43,10 +43,7 @@ def digest(partition) -> str:
     flat store may hold unused sets after a cluster's run), rows and offsets."""
     r, h = partition.regions, hashlib.sha256()
     sets = r.actives
-    starts = np.cumsum(sets.count) - sets.count
-    take = np.repeat(sets.at, sets.count) + np.arange(int(sets.count.sum())) - np.repeat(starts, sets.count)
-    flat = sets.values[take]
-    for array in (flat.astype(np.int64), sets.count.astype(np.int64), r.E, r.e, r.offsets):
+    for array in (sets.packed().astype(np.int64), np.asarray(sets.count, np.int64), r.E, r.e, r.offsets):
         h.update(np.ascontiguousarray(array).tobytes())
     return h.hexdigest()[:16]
 

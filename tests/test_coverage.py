@@ -136,12 +136,12 @@ def test_the_fast_path_settles_the_facets_between_neighbours(cartpole_nu):
     nb = partition.regions.neighbours
     owner = np.repeat(np.arange(len(partition.regions)), np.diff(partition.regions.offsets))
     rows = np.flatnonzero(~coverage._on_boundary(scaled))
-    verdict, lps = coverage._fast(scaled, rows, owner, nb, None, 1)
+    verdict, lps = coverage._fast(coverage._fast_arrays(scaled), rows, owner, None, 1)
     assert len(rows) > 10_000 and not verdict.any()
     assert lps.sum() < 3 * len(rows)
     # without the neighbour lists the C finds the regions beyond by point location, still all of them
-    blind = Ragged.of([() for _ in range(len(nb))])
-    verdict, lps = coverage._fast(scaled, rows, owner, blind, None, 1)
+    scaled.neighbours = Ragged.of([() for _ in range(len(nb))])
+    verdict, lps = coverage._fast(coverage._fast_arrays(scaled), rows, owner, None, 1)
     assert not verdict.any()
 
 

@@ -58,10 +58,9 @@ def walk_tables(partition):
     nb = regions.neighbours
     count = np.asarray(nb.count, np.int64)
     nbr_first = np.concatenate([[0], np.cumsum(count)]).astype(np.int64)
-    take = np.repeat(np.asarray(nb.at, np.int64), count) + np.arange(int(count.sum())) - np.repeat(nbr_first[:-1], count)
     return SimpleNamespace(plane_a=planes.A, plane_b=planes.b, row_code=planes.code,
                            region_first=np.asarray(regions.offsets, np.int64), nbr_first=nbr_first,
-                           nbr=np.asarray(nb.values, np.int64)[take], n_regions=len(regions),
+                           nbr=nb.packed().astype(np.int64), n_regions=len(regions),
                            region_centre=np.ascontiguousarray(regions.centers, float))
 
 

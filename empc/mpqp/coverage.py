@@ -118,19 +118,12 @@ class _Scaled:
         """Each region's bounding box (lo, hi: count x n), of the region relaxed by ``tol.LOCATE`` within
         |t| <= 1 + LOCATE, from bounds the LPs' multipliers prove (lp_bounds in native/lp.c, padded by
         1e-9 for rounding; +-inf where none is proved): a point outside it is in no region's relaxation."""
-        n, count = self.E.shape[1], len(self.starts)
+        n = self.E.shape[1]
         C = np.ascontiguousarray(np.vstack([np.eye(n), -np.eye(n)]))
         E, e = np.ascontiguousarray(self.E), np.ascontiguousarray(self.e + tol.LOCATE)
         centres = np.ascontiguousarray((self.centers - self.c) / self.s)
-        bound = np.empty((count, 2 * n))
-        width = int(np.max(self.ends - self.starts, initial=0))
-        x, y = np.empty(n), np.empty(width)
-        step = E.strides[0]
-        lp_bounds = KERNEL.lib.lp_bounds
-        for r, (a, b) in enumerate(zip(self.starts.tolist(), self.ends.tolist())):
-            lp_bounds(b - a, n, E.ctypes.data + a * step, e.ctypes.data + a * 8, 2 * n, C.ctypes.data,
-                      centres.ctypes.data + r * centres.strides[0], 1.0 + tol.LOCATE, x.ctypes.data, y.ctypes.data,
-                      bound.ctypes.data + r * bound.strides[0])
+        bound = np.array([KERNEL.lp_bounds(E[a:b], e[a:b], C, centres[r], 1.0 + tol.LOCATE)
+                          for r, (a, b) in enumerate(zip(self.starts.tolist(), self.ends.tolist()))]).reshape(-1, 2 * n)
         return -bound[:, n:] - 1e-9, bound[:, :n] + 1e-9
 
     def _index(self):
@@ -279,12 +272,12 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False, client=No
         regions = partition.regions
         total = len(regions)
         owner = np.repeat(np.arange(total), np.diff(regions.offsets))
-        nb = regions.neighbours
         settled = _on_boundary(scaled)
         fast_lps = np.zeros(len(settled), dtype=np.int64)
         fast = KERNEL is not None and not thorough and partition.problem.lb.size >= 2
         if client is not None:
             return _certify_on_dask(client, scaled, owner, settled, fast_lps, fast, progress)
+        arrays = _fast_arrays(scaled) if fast else None
         pool = ThreadPoolExecutor(jobs) if fast and jobs > 1 else None
         try:
             a = 0
@@ -296,7 +289,7 @@ def certify_coverage(partition, progress=None, jobs=1, thorough=False, client=No
                         b = int(regions.offsets[owner[a] + 1])
                 if fast:
                     rows = a + np.flatnonzero(~settled[a:b])
-                    verdict, lps = _fast(scaled, rows, owner, nb, pool, jobs)
+                    verdict, lps = _fast(arrays, rows, owner, pool, jobs)
                     settled[rows[verdict == 0]] = True
                     fast_lps[rows] = lps
                 for f in (a + np.flatnonzero(~settled[a:b])).tolist():
@@ -346,7 +339,7 @@ def _certify_on_dask(client, scaled, owner, settled, fast_lps, fast, progress):
 
     if fast:
         rows = np.flatnonzero(~settled)
-        verdict, lps = fast_cover_on_dask(client, _fast_arrays(scaled, owner, scaled.neighbours), rows, owner)
+        verdict, lps = fast_cover_on_dask(client, _fast_arrays(scaled), rows, owner)
         settled[rows[verdict[rows] == 0]] = True
         fast_lps[rows] = lps[rows]
     rows = np.flatnonzero(~settled)
@@ -375,7 +368,8 @@ class FastArrays:
     centres: np.ndarray
 
 
-def _fast_arrays(scaled: _Scaled, owner, nb) -> FastArrays:
+def _fast_arrays(scaled: _Scaled) -> FastArrays:
+    nb = scaled.neighbours
     return FastArrays(np.ascontiguousarray(scaled.E), np.ascontiguousarray(scaled.e),
                       np.ascontiguousarray(scaled.offsets, dtype=np.intc),
                       np.ascontiguousarray(nb.at, dtype=np.intc), np.ascontiguousarray(nb.count, dtype=np.intc),
@@ -401,9 +395,8 @@ def fast_verdicts(arrays: FastArrays, rows, region):
     return verdict, lps
 
 
-def _fast(scaled: _Scaled, rows, owner, nb, pool, jobs):
+def _fast(arrays: FastArrays, rows, owner, pool, jobs):
     """:func:`fast_verdicts` for facet rows ``rows``, split over ``jobs`` threads."""
-    arrays = _fast_arrays(scaled, owner, nb)
     if pool is None or len(rows) < 2 * jobs:
         return fast_verdicts(arrays, rows, owner[rows])
     bounds = np.linspace(0, len(rows), jobs + 1).astype(int)

@@ -46,6 +46,13 @@ class Ragged:
         at = np.cumsum(count) - count
         return cls(np.fromiter((v for t in tuples for v in t), dtype=np.intp, count=int(count.sum())), at, count)
 
+    def packed(self) -> np.ndarray:
+        """The tuples' values one after another, tuple 0 first (``values`` may hold unused ones)."""
+        count = np.asarray(self.count, np.int64)
+        starts = np.cumsum(count) - count
+        return np.asarray(self.values)[np.repeat(np.asarray(self.at, np.int64) - starts, count)
+                                       + np.arange(int(count.sum()))]
+
     def __len__(self) -> int:
         return len(self.at)
 
