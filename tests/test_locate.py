@@ -6,6 +6,7 @@ with wide C index types."""
 import copy
 import dataclasses
 import json
+import subprocess
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -26,7 +27,7 @@ from empc.mpqp.polytope import LPCounter, to_scaled, vertices
 from empc.mpqp.qp import solve_qp
 from empc.spec import spec_from_dict
 from empc.verify.check import verify_controller
-from empc.verify.generated import import_generated, load_c
+from empc.verify.generated import C_FLAGS, find_compiler, import_generated, load_c
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_tree import random_mpqp
@@ -383,6 +384,13 @@ def test_compile_with_the_walk_and_wide_indices_verifies(tmp_path, monkeypatch):
         assert (again / path.name).read_bytes() == path.read_bytes(), path.name
     single = empc.compile(spec, tmp_path / "float", real="float")
     assert verify_controller(single, samples=300, steps=50)["passed"]
+    for built in (folder, single):              # the hyperplanes start on a cache line (LINE_ALIGNED)
+        probe = built / "probe.c"
+        probe.write_text('#include <stdint.h>\n#include <stdio.h>\n#include "cartpole_2n.c"\n'
+                         'int main(void) { printf("%d", (int)((uintptr_t)plane % 64)); return 0; }\n')
+        subprocess.run([find_compiler(), *C_FLAGS, "-I", str(built), "-o", str(built / "probe"), str(probe)],
+                       check=True)
+        assert subprocess.run([str(built / "probe")], capture_output=True, text=True, check=True).stdout == "0"
 
 
 def test_rows_with_several_neighbours_walk_in_the_generated_code(tmp_path, monkeypatch):
