@@ -17,6 +17,7 @@ from scipy.optimize import linprog
 
 import empc
 import empc.codegen.render
+from empc.codegen.render import kd_entries
 import empc.compiler
 import empc.locate.build as locate_build
 from empc import tolerances as tol
@@ -237,6 +238,27 @@ def test_compiled_walk_is_the_python_walk(case):
     assert np.any(steps > 0) and np.all(steps >= -1)
 
 
+def test_the_c_tables_kd_entries_descend_to_the_locators_leaf(case):
+    # the generated C's one pre-order table of nodes and leaves, read as the C reads it, reaches the leaf
+    # that Locator.start reaches: the same start region, start kind and walk start point
+    w = case.tree
+    kd = kd_entries(w)
+    assert len(kd) == w.n_nodes + w.n_leaves and sorted(-kd[kd[:, 0] < 0, 0] - 1) == sorted(w.leaf_region)
+    for theta in np.vstack([box_samples(case.problem, 200, seed=17), facet_points(case, 50, 0.0)]):
+        lo, hi, entry = w.box_lo.copy(), w.box_hi.copy(), 0
+        while kd[entry, 0] >= 0:
+            d = kd[entry, 0]
+            mid = (lo[d] + hi[d]) / 2
+            if theta[d] <= mid:
+                hi[d], entry = mid, entry + 1
+            else:
+                lo[d], entry = mid, kd[entry, 1]
+        p0, region, _ = w.start(theta)
+        start = kd[entry, 1]
+        assert region == -(kd[entry, 0] + 1)
+        assert np.array_equal(p0, (lo + hi) / 2 if start < 0 else w.start_point[start])
+
+
 def test_each_leaf_starts_in_a_region_that_holds_its_start(case):
     tree = case.tree
     # the start of each leaf, from a point of its cell: the walk needs it only to lie in its region
@@ -375,7 +397,7 @@ def test_compile_with_the_walk_and_wide_indices_verifies(tmp_path, monkeypatch):
     spec = empc.load_spec(ROOT / "examples" / "cartpole_2n.toml")
     folder = empc.compile(spec, tmp_path / "out", jobs=1)
     text = (folder / "cartpole_2n.c").read_text()
-    assert "static const int_least32_t kd_node[]" in text and "long cartpole_2n_locate" in text
+    assert "static const int_least32_t kd[]" in text and "long cartpole_2n_locate" in text
     assert json.loads((folder / "manifest.json").read_text())["point_location"]["kind"] == "walk"
     report = verify_controller(folder, samples=300, steps=50)
     assert report["passed"], report

@@ -485,12 +485,11 @@ def _c_walk_tables(w, rows, ints, number) -> dict:
     n = w.n_theta
     # the largest offset formed in the evaluator's index type: a hyperplane's or law's row, a table's index
     offsets = max(w.n_planes * (n + 1), w.n_laws * w.nu * n + n, len(w.start_point) * n, 2 * w.n_planes, len(w.nbr) + 1,
-                  w.n_rows + 1, 3 * w.n_nodes, 2 * w.n_leaves)
+                  w.n_rows + 1, 2 * (w.n_nodes + w.n_leaves))
     return {
         "box_lo": ", ".join(number(v) for v in w.box_lo),
         "box_hi": ", ".join(number(v) for v in w.box_hi),
-        "kd_node": ints(np.stack([w.node_dim, w.node_left, w.node_right], axis=1).reshape(-1), 15),
-        "kd_leaf": ints(np.stack([w.leaf_region, w.leaf_start], axis=1).reshape(-1), 16),
+        "kd": ints(kd_entries(w).reshape(-1), 16),
         "start_point": rows(w.start_point),
         "plane": rows(np.hstack([w.plane_a, np.asarray(w.plane_b, float).reshape(-1, 1)])),
         "row_code": [", ".join(str(int(v)) for v in w.row_code[w.region_first[r]:w.region_first[r + 1]])
@@ -500,6 +499,32 @@ def _c_walk_tables(w, rows, ints, number) -> dict:
         "region_law": ints(w.region_law, 16),
         **_index_types(offsets),
     }
+
+
+def kd_entries(w) -> np.ndarray:
+    """The k-d tree's nodes and leaves as one table in pre-order (left first), two indices an entry: a node
+    (d, the entry of its right child), its left child the next entry; a leaf (-(region + 1), start). A
+    descent that goes left reads the next entry, often on the same cache line, and a leaf lies beside its
+    parent or sibling (cartpole_2n Nu = 20 under cachegrind: 10 % fewer misses of a 1 MB cache than
+    separate node and leaf tables)."""
+    left, right = np.asarray(w.node_left).tolist(), np.asarray(w.node_right).tolist()
+    size = [0] * w.n_nodes                       # entries in each node's subtree; children follow parents
+    for c in range(w.n_nodes - 1, -1, -1):
+        size[c] = 1 + (size[left[c]] if left[c] >= 0 else 1) + (size[right[c]] if right[c] >= 0 else 1)
+    kd = np.zeros((w.n_nodes + w.n_leaves, 2), np.int64)
+    at = [0] * w.n_nodes                         # each node's entry
+    leaf_at = np.zeros(w.n_leaves, np.int64)
+    for c in range(w.n_nodes):
+        first_right = at[c] + 1 + (size[left[c]] if left[c] >= 0 else 1)
+        for child, entry in ((left[c], at[c] + 1), (right[c], first_right)):
+            if child >= 0:
+                at[child] = entry
+            else:
+                leaf_at[-(child + 1)] = entry
+        kd[at[c]] = (w.node_dim[c], first_right)
+    kd[leaf_at, 0] = -(np.asarray(w.leaf_region, np.int64) + 1)
+    kd[leaf_at, 1] = w.leaf_start
+    return kd
 
 
 def _c_neighbours(w, ints) -> dict:

@@ -259,12 +259,11 @@ class MultiNeighbours:
 def table_bytes(n_theta, nu, n_laws, n_regions, n_planes, n_rows, multi: MultiNeighbours, n_nodes, n_leaves,
                 n_starts, real_size=8) -> int:
     """Bytes of a Locator's C tables: reals box, start points, hyperplanes, laws and input bounds
-    (``real_size`` each), 4-byte indices (node dims and children, leaf regions and starts, row codes,
-    region offsets, each row's neighbour, the lists of the rows with several and their offsets, region
-    laws)."""
+    (``real_size`` each), 4-byte indices (the k-d entries, two a node or leaf, row codes, region offsets,
+    each row's neighbour, the lists of the rows with several and their offsets, region laws)."""
     n = n_theta
     reals = 2 * n + n_starts * n + n_planes * (n + 1) + n_laws * nu * (n + 1) + 2 * nu
-    indices = (3 * n_nodes + 2 * n_leaves + n_rows + (n_regions + 1) + n_rows + (multi.rows + 1) + multi.neighbours
+    indices = (2 * (n_nodes + n_leaves) + n_rows + (n_regions + 1) + n_rows + (multi.rows + 1) + multi.neighbours
                + n_regions)
     return real_size * reals + _INDEX_BYTES * indices
 
