@@ -363,3 +363,42 @@ def test_the_point_location_index_gives_the_full_scan(cartpole_nu, monkeypatch):
         held = [r for r in range(len(partition.regions)) if np.all(scaled.rows(r)[0] @ t - scaled.rows(r)[1] <= 1e-8)]
         assert sorted(scaled.containing(t)) == held
         assert all(np.all(lo[r] <= t) and np.all(t <= hi[r]) for r in held)
+
+
+def grid(cells):
+    """theta in [-1, 1]^3 (feasible everywhere): R = {theta_1 <= 0}; beyond its facet theta_1 = 0, a
+    ``cells`` x ``cells`` grid of columns over theta_2, theta_3, no neighbours listed. Subtracting them
+    from the facet takes at least one piece a column (cells^2)."""
+    I = np.eye(3)
+    p = MPQP(np.eye(1), np.zeros(1), np.zeros((1, 3)), [[1.0], [-1.0]], [1.0, 1.0], np.zeros((2, 3)),
+             -np.ones(3), np.ones(3))
+    box = [(s * I[i], 1.0) for i in range(3) for s in (1.0, -1.0)]
+    a = np.linspace(-1, 1, cells + 1)
+    regions = [_region([(I[0], 0.0)] + box[1:], [()] * 6, [-0.5, 0, 0])]
+    regions += [_region([(-I[0], 0.0), (I[1], a[p + 1]), (-I[1], -a[p]), (I[2], a[q + 1]), (-I[2], -a[q]), box[0]],
+                        [()] * 6, [0.5, (a[p] + a[p + 1]) / 2, (a[q] + a[q + 1]) / 2])
+                for p in range(cells) for q in range(cells)]
+    return Partition(p, regions, (np.array([r for r, _ in box]), np.ones(6)))
+
+
+def test_a_facet_past_the_pieces_is_covered_by_its_footprints(monkeypatch):
+    """pop_mpqp1_061's facet in small: the subtraction needs more pieces than it may examine (here a
+    budget of 40 against 100 columns; on 061, 5,000 against its slivers), so it alone reports
+    'undecided'. The footprints' facets, each covered by the columns next to it, certify the facet; a
+    missing column is still a hole (the online QP feasible there, no region holding it)."""
+    from empc.mpqp import coverage, footprints
+    partition = grid(10)
+    monkeypatch.setattr(coverage, "_MAX_PIECES", 40)
+    calls = []
+    cover_facet = footprints.cover_facet
+    monkeypatch.setattr(footprints, "cover_facet", lambda *a: calls.append(a[2:4]) or cover_facet(*a))
+    assert certify_coverage(partition, thorough=True)["coverage"] == "certified"
+    assert calls == [(0, 0)]
+    monkeypatch.setattr(footprints, "cover_facet", lambda *a: footprints.INAPPLICABLE)
+    assert certify_coverage(partition, thorough=True)["coverage"] == "undecided"
+    monkeypatch.setattr(footprints, "cover_facet", cover_facet)
+    for k in (1 + 44, 1 + 0, 1 + 99):          # an inner column, two corner ones
+        holed = without(partition, k)
+        report = certify_coverage(holed, thorough=True)
+        assert_is_hole(holed, report)
+        assert (report["region"], report["facet"]) == (0, 0), report
