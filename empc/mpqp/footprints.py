@@ -42,7 +42,7 @@ from empc.mpqp.qp import solve_qp
 
 _THIN = tol.MIN_RADIUS  # a piece with no wider ball is taken as empty (the LPs' resolution)
 _PIECES = 100           # pieces a subtraction examines before the theorem is applied one dimension further down
-_MAX_LPS = 200_000      # LPs of one facet's footprint check before it is left 'undecided' (~20 s)
+_MAX_LPS = 50_000       # LPs of one facet's footprint check before it is left 'undecided' (~10 s)
 INAPPLICABLE = "inapplicable"
 
 
