@@ -42,7 +42,7 @@ from empc.mpqp.qp import solve_qp
 
 _THIN = tol.MIN_RADIUS  # a piece with no wider ball is taken as empty (the LPs' resolution)
 _PIECES = 100           # pieces a subtraction examines before the theorem is applied one dimension further down
-_MAX_LPS = 50_000       # LPs of one facet's footprint check before it is left 'undecided' (~10 s)
+_MAX_LPS = 20_000       # LPs of one facet's footprint check before it is left 'undecided'
 INAPPLICABLE = "inapplicable"
 
 
@@ -148,12 +148,23 @@ def cover_facet(scaled, lp, i, f, relaxation):
 def _footprints(scaled, lp, i, normal, offset, x0, N, D, c0, V, relaxation):
     """The footprints (:class:`Sets` in H's coordinates) of the regions but i that meet D in a ball wider
     than ``_THIN``, and their boxes there (lo, hi: upper bounds proved by the kernel's LPs, else
-    infinite). Candidates: no row violated at D's centre by more than the distance to F's farthest vertex."""
+    infinite). Candidates: no row violated at D's centre by more than the distance to F's farthest
+    vertex, nor at all of F's vertices, and (in a large partition) a box (``_Scaled._index``) that meets
+    F's. Leaving a region out cannot make a wrong certificate: any set of footprints makes the theorem."""
     t0 = x0 + N @ c0
     reach = float(np.max(np.linalg.norm(V - c0, axis=1))) + 2 * tol.COVER_OFFSET + 2 * tol.COVER_SLACK
     worst = np.maximum.reduceat(scaled.E @ t0 - scaled.e, scaled.starts)
+    candidates = np.flatnonzero(worst <= reach)
+    corners = (x0[:, None] + N @ V.T)                   # F's vertices in t; a row above all of them misses F
+    index = scaled._index()
+    if index:                                           # and the regions' boxes (relaxed by LOCATE) meet F's
+        lo, hi = np.empty_like(index.lo), np.empty_like(index.hi)
+        lo[index.order], hi[index.order] = index.lo, index.hi
+        pad = tol.COVER_OFFSET + tol.COVER_SLACK
+        candidates = candidates[np.all(lo[candidates] <= corners.max(axis=1) + pad, axis=1)
+                                & np.all(hi[candidates] >= corners.min(axis=1) - pad, axis=1)]
     ids, rows, centres = [], [], []
-    for j in np.flatnonzero(worst <= reach).tolist():
+    for j in candidates[_meets_hull(scaled, candidates, corners, normal, relaxation)].tolist():
         if j == i:
             continue
         Gj, gj = scaled.rows(j)
@@ -175,6 +186,20 @@ def _footprints(scaled, lp, i, normal, offset, x0, N, D, c0, V, relaxation):
                                      np.ascontiguousarray(centre), 1.0 + 2.0 * np.sqrt(k + 1))   # |w| <= |t - x0|
             lo[m], hi[m] = -bound[k:] - 1e-9, bound[:k] + 1e-9
     return Sets.of(range(len(ids)), rows), (lo, hi)      # each footprint its own id: its box's row
+
+
+def _meets_hull(scaled, regions, corners, normal, relaxation, chunk=4096):
+    """Which of ``regions`` have no relaxed row violated at every one of ``corners`` (n x k): the others
+    miss their convex hull (F)."""
+    keep = np.ones(len(regions), dtype=bool)
+    for a in range(0, len(regions), chunk):
+        part = regions[a:a + chunk]
+        sizes = scaled.ends[part] - scaled.starts[part]
+        rows = np.repeat(scaled.starts[part] - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
+        G = scaled.E[rows]
+        low = np.min(G @ corners, axis=1) - scaled.e[rows] - relaxation(G, normal)
+        keep[a:a + chunk] = np.maximum.reduceat(low, np.concatenate([[0], np.cumsum(sizes)[:-1]])) <= 0.0
+    return keep
 
 
 def _cover(lp, D, sets, boxes, level, last):
