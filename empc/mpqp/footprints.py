@@ -188,7 +188,7 @@ def _footprints(scaled, lp, i, normal, offset, x0, N, D, c0, V, relaxation):
     return Sets.of(range(len(ids)), rows), (lo, hi)      # each footprint its own id: its box's row
 
 
-def _meets_hull(scaled, regions, corners, normal, relaxation, chunk=4096):
+def _meets_hull(scaled, regions, corners, normal, relaxation, chunk=256):
     """Which of ``regions`` have no relaxed row violated at every one of ``corners`` (n x k): the others
     miss their convex hull (F)."""
     keep = np.ones(len(regions), dtype=bool)
