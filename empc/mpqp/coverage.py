@@ -41,10 +41,7 @@ Two paths decide a facet, by this rule:
   nothing, more than ``_C_MAX_PIECES`` pieces, a 1-parameter problem, no compiled kernel;
 - the thorough one, in Python: the loop above from the start (the certificate of before, LPs by
   DAQP or HiGHS taken as they answer, Qhull vertices of R dropping the rows of R' that all of F's
-  vertices satisfy), which alone reports holes and 'undecided'. A facet whose pieces pass ``_MAX_PIECES``
-  goes on to its footprints in its hyperplane (empc.mpqp.footprints: the theorem above one dimension
-  down, where the QP is feasible beyond all of the facet), which certify it, find a hole, or leave it
-  'undecided' (docs/design.md). Its point location, a test of every
+  vertices satisfy), which alone reports holes and 'undecided'. Its point location, a test of every
   region in C, is most of its time on a large partition (88 % on the cart-pole at Nu = 30); from
   ``_INDEX_MIN`` regions it tests only the regions whose bounding boxes (proved by LPs, once) may hold
   the point, which gives the same regions in the same order.
@@ -76,7 +73,6 @@ from scipy.spatial import QhullError
 
 from empc import tolerances as tol
 from empc.blas import one_blas_thread
-from empc.mpqp import footprints
 from empc.mpqp.kernel import KERNEL
 from empc.mpqp.polytope import SAME_CLOSE, LPCounter, chebyshev, hyperplane_basis, row_norms, same_hyperplane, vertices
 from empc.mpqp.qp import solve_qp
@@ -456,8 +452,7 @@ def _facet(scaled: _Scaled, lp: LPCounter, i, f):
                       for part in (_minus(scaled, lp, j, other, normal, offset, corners, True)
                                    if close and j not in other[2] else [other])]
         pieces.extend(parts)
-    verdict = footprints.cover_facet(scaled, lp, i, f, _relaxation)     # past the pieces: one dimension down
-    return ("undecided", center) if verdict == footprints.INAPPLICABLE else verdict
+    return "undecided", center
 
 
 def _relaxation(G, normal):
