@@ -474,6 +474,31 @@ def test_worker_threads_give_the_same_partition(case):
     assert_matches_online(one, samples=500)
 
 
+def test_the_explorer_holds_the_multipliers_of_the_frontier_only():
+    """The C explorer drops the multipliers and alpha of the regions it has crossed as its pools grow
+    (reclaim in explore.c: only crossing reads them), and frees each pool as the partition is copied out
+    (Explorer.stacked): at the end of the exploration its pools hold fewer multipliers than the regions
+    have (pop_mpqp1_017: the frontier is a large part of its 4,142 regions, so a fifth are dropped), and
+    after the partition none of its pools. The partition is the same as without the reclaiming:
+    test_compiled_exploration_is_the_python_one (slow) compares it with the Python loop's."""
+    problem = pop_problem(16)
+    enumerator = solver._CompiledEnumerator(problem, 100_000, None)
+    try:
+        elapsed = enumerator.run()
+        explorer, state = enumerator.explorer, enumerator.explorer.state
+        k, nf, lam_at, alpha_at = (explorer._pool(name) for name in ("k", "nf", "lam_at", "alpha_at"))
+        assert state.head == state.order.n == len(k) > 4000
+        assert state.lam.n == np.sum((k * (problem.n_theta + 1))[lam_at >= 0]) < 0.9 * np.sum(k * (problem.n_theta + 1))
+        assert state.alpha.n == np.sum((nf * k)[alpha_at >= 0]) < 0.9 * np.sum(nf * k)
+        assert np.mean(lam_at < 0) > 0.15
+        partition = enumerator.partition(elapsed)
+        assert all(getattr(state, name).n == 0 for name in ("G", "g", "Kz", "kz", "lam", "alpha", "keys", "nbs"))
+    finally:
+        enumerator.close()
+    assert len(partition) == len(k)
+    assert_matches_online(partition, samples=200)
+
+
 def test_compiled_exploration_raises_what_stops_it(monkeypatch):
     """More regions than max_regions stop the C exploration with BudgetError; an exception in a Python
     callback stops it and is raised from solve_mpqp (the C's state is dropped with it), also one raised

@@ -547,7 +547,7 @@ def _dashboard(link) -> str:
 def dask_enumerator(problem, max_regions, progress, client):
     """The enumerator of :func:`empc.solve_mpqp` with ``client``: the compiled one, its critical regions
     computed ahead on the cluster (needs the compiled kernel)."""
-    from empc.mpqp.solver import _CompiledEnumerator, _kernel_fits
+    from empc.mpqp.solver import _CompiledEnumerator, _kernel_fits, _unique_rows
 
     if not _kernel_fits(problem):
         raise MissingDaskError("the Dask scale-out needs empc's compiled kernel (installed with a C compiler), "
@@ -585,7 +585,7 @@ def dask_enumerator(problem, max_regions, progress, client):
             self.cluster = dataclasses.asdict(driver.stats)
             self.lp.count += state.lps
             self.lp.exact += state.exact_lps
-            self.boundary.append(self.explorer.boundary())
+            self.boundary.extend(_unique_rows(rows) for rows in self.explorer.boundary())
             return time.perf_counter() - started
 
         def partition(self, elapsed):

@@ -206,6 +206,8 @@ _EXPLORER_FUNCTIONS = (
                                   ("threads", _INT))),
     Function("ex_free", None, params("X:p")),
     Function("ex_facets", None, params("X:p, G:p, g:p, nb_at:p, nb_n:p")),
+    Function("ex_release", None, params("X:p")),
+    Function("ex_drop", None, params("pool:p")),
     Function("ex_lookup", _INT, params("X:p, key:p, k:i")),
     Function("ex_add", _INT, params("X:p, id:i")),
     Function("ex_push", _INT, params("X:p, r:i")),
@@ -480,26 +482,42 @@ class Explorer:
     def stacked(self):
         """The regions found, in order, stacked as _Enumerator.stacked gives them: their facets copied in
         that order by the C (ex_facets), the rest indexed from views of the pools; all fresh arrays, the
-        caller's to overwrite."""
+        caller's to overwrite. Once, at the end: what only the exploration reads is freed first
+        (ex_release), and each pool as it is copied out, so that the driver holds the partition and
+        the pools not yet copied, not both whole."""
         n, nv = self.n, self.nv
+        self._lib.ex_release(self._x)
         pool = functools.partial(self._pool, copy=False)
         order = self._pool("order")
         bounds = np.concatenate([[0], np.cumsum(pool("nf")[order])])
         G, g = np.empty((bounds[-1], n)), np.empty(bounds[-1])        # their facets, in that order
         nb_at, nb_n = np.empty(bounds[-1], dtype=np.intc), np.empty(bounds[-1], dtype=np.intc)
         self._lib.ex_facets(self._x, G.ctypes.data, g.ctypes.data, nb_at.ctypes.data, nb_n.ctypes.data)
+        self._drop("G", "g", "nb_at", "nb_n", "nf", "facet_at")
         actives = Ragged(self._pool("keys"), pool("key_at")[order], pool("k")[order])
+        self._drop("keys", "key_at", "k")
         neighbours = Ragged(self._pool("nbs"), nb_at, nb_n)
-        return (G, g, bounds, pool("Kz").reshape(-1, nv, n)[order], pool("kz").reshape(-1, nv)[order],
-                pool("center").reshape(-1, n)[order], pool("radius")[order], actives, neighbours)
+        self._drop("nbs")
+        stacked = []
+        for name, shape in (("Kz", (-1, nv, n)), ("kz", (-1, nv)), ("center", (-1, n)), ("radius", (-1,))):
+            stacked.append(pool(name).reshape(shape)[order])
+            self._drop(name)
+        return (G, g, bounds, *stacked, actives, neighbours)
 
-    def boundary(self):
-        """The rows [G_f, g_f] of the facets found to bound Theta_f."""
+    def _drop(self, *names):
+        """Free these pools of the C (:meth:`stacked`, once it has copied them)."""
+        for name in names:
+            self._lib.ex_drop(ctypes.addressof(getattr(self.state, name)))
+
+    def boundary(self, block=1 << 16):
+        """The rows [G_f, g_f] of the facets found to bound Theta_f, in blocks of ``block`` (each
+        facet is found from every region beside it: the caller de-duplicates a block at a time)."""
         pool = functools.partial(self._pool, copy=False)
         pairs = pool("boundary").reshape(-1, 2)
-        rows = pool("facet_at")[pairs[:, 0]] + pairs[:, 1]
-        return np.column_stack([pool("G").reshape(-1, self.n)[rows], pool("g")[rows]])
-
+        facet_at, G, g = pool("facet_at"), pool("G").reshape(-1, self.n), pool("g")
+        for at in range(0, len(pairs), block):
+            rows = facet_at[pairs[at:at + block, 0]] + pairs[at:at + block, 1]
+            yield np.column_stack([G[rows], g[rows]])
 
 #: The ctypes mirrors of the C's structs, checked against the library's layout tables when it loads.
 MIRRORS = (Mirror("Problem", _Problem), Mirror("Region", _Region), Mirror("Pool", _Pool),

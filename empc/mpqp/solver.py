@@ -751,7 +751,7 @@ class _CompiledEnumerator(_Enumerator):
             last_report = self._report(started, last_report, state.order.n, state.order.n - state.head,
                                        self.lp.count + state.lps)
         self.lp.count += state.lps
-        self.boundary.append(self.explorer.boundary())
+        self.boundary.extend(_unique_rows(rows) for rows in self.explorer.boundary())
         return time.perf_counter() - started
 
     def stacked(self):

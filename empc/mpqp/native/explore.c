@@ -37,6 +37,8 @@
 #define OUT_OF_MEMORY (-2)
 #define OVER_BUDGET (-3)         /* more than max_regions regions */
 #define CALLBACK_FAILED (-4)     /* the Python raised: it holds the exception */
+#define OUTSIDE 1                /* outside[q]: j outside the span (critical_region's 1) */
+#define FARKAS 2                 /* outside[q], set by reclaim: j inside, no alpha_i > rank (the Farkas boundary) */
 
 
 #define AT(pool, type) ((type *)(pool).data)
@@ -58,6 +60,13 @@ static int take(Pool *p, int count, size_t size)
 }
 
 #define TAKE(pool, count, type) take(&(pool), (count), sizeof(type))
+
+/* the pool's capacity doubled, its elements kept (out of memory: left as it is, for take to report) */
+static void grow(Pool *p, size_t size)
+{
+    const int n = p->n;
+    if (take(p, p->cap - p->n + 1, size) >= 0) p->n = n;
+}
 
 static void to_mask(const Explorer *X, const int *key, int k, uint64_t *mask)
 {
@@ -163,6 +172,63 @@ static int offer_insert(Explorer *X, const uint64_t *mask, Offer offer)
     return 0;
 }
 
+/* Whether steps reads alpha of facet q of a crossed region again: reverse, from a region found later,
+ * steps back across a facet left without neighbours (a primal one, j inside the span); of those, the
+ * ones where no alpha_i exceeds rank (the Farkas boundary, what steps then returns) are marked FARKAS
+ * in outside, which steps reads first. */
+static int alpha_read_again(Explorer *X, int id)
+{
+    const int k = AT(X->k, int)[id], at = AT(X->facet_at, int)[id];
+    int again = 0;
+    for (int f = 0; f < AT(X->nf, int)[id]; f++) {
+        const int q = at + f;
+        if (AT(X->nb_n, int)[q] || AT(X->tag_n, int)[q] != 1 || AT(X->outside, unsigned char)[q] ||
+            AT(X->tkind, int)[AT(X->tag_at, int)[q]] != KIND_PRIMAL)
+            continue;
+        const double *alpha = AT(X->alpha, double) + AT(X->alpha_at, int)[id] + (size_t)f * k;
+        int inside = 0;
+        for (int i = 0; i < k; i++) inside |= alpha[i] > X->pb->rank;
+        if (inside) again = 1;
+        else AT(X->outside, unsigned char)[q] = FARKAS;
+    }
+    return again;
+}
+
+/* Drops the multipliers (lam) and alpha of the regions crossed (those found before the one being
+ * crossed), which only crossing reads (cross and next_set read the region crossed or later ones), but
+ * for the alpha reverse may read again (alpha_read_again): the two pools compacted in place, by id
+ * (their blocks are in id order), offsets -1 for those dropped. At a pool's growth, so the pools hold
+ * about the frontier's multipliers, not every region's; doubled when over half is still held. */
+static void reclaim(Explorer *X)
+{
+    const int n1 = X->pb->n + 1, done = X->head - 1;
+    for (; X->swept < done; X->swept++) {
+        const int id = AT(X->order, int)[X->swept];
+        if (AT(X->lam_at, int)[id] < 0) continue;
+        if (!alpha_read_again(X, id)) AT(X->alpha_at, int)[id] = -1;
+        AT(X->lam_at, int)[id] = -1;
+    }
+    size_t lam = 0, alpha = 0;
+    int first = -1;
+    for (int id = X->live; id < X->k.n; id++) {
+        const int k = AT(X->k, int)[id], l = AT(X->lam_at, int)[id], a = AT(X->alpha_at, int)[id];
+        if (l >= 0) {
+            memmove(AT(X->lam, double) + lam, AT(X->lam, double) + l, (size_t)k * n1 * sizeof(double));
+            AT(X->lam_at, int)[id] = (int)lam, lam += (size_t)k * n1;
+        }
+        if (a >= 0) {
+            const size_t size = (size_t)AT(X->nf, int)[id] * k;
+            memmove(AT(X->alpha, double) + alpha, AT(X->alpha, double) + a, size * sizeof(double));
+            AT(X->alpha_at, int)[id] = (int)alpha, alpha += size;
+        }
+        if (first < 0 && (l >= 0 || a >= 0)) first = id;
+    }
+    X->live = first < 0 ? X->k.n : first;      /* the ids before hold nothing: not walked again */
+    X->lam.n = (int)lam, X->alpha.n = (int)alpha;
+    if (2 * X->lam.n > X->lam.cap) grow(&X->lam, sizeof(double));
+    if (2 * X->alpha.n > X->alpha.cap) grow(&X->alpha, sizeof(double));
+}
+
 /* Stores a region: its sorted active set, facets (nf rows of G, g; facet q's tags kind / index at
  * start[q] .. start[q + 1] - 1; outside and alpha as critical_region writes them), multipliers, ball and
  * law. Returns its id, or -1 out of memory. */
@@ -171,6 +237,7 @@ int ex_store(Explorer *X, const int *key, int k, int nf, const double *G, const 
              const double *lam, const double *center, double radius, const double *Kz, const double *kz)
 {
     const int n = X->pb->n, nv = X->pb->nv, tags = start[nf] - start[0];
+    if (X->lam.n + k * (n + 1) > X->lam.cap || X->alpha.n + nf * k > X->alpha.cap) reclaim(X);
     int id = TAKE(X->k, 1, int), key_at = TAKE(X->keys, k, int), facet = TAKE(X->g, nf, double);
     int tag_at = TAKE(X->tkind, tags, int), lam_at = TAKE(X->lam, k * (n + 1), double);
     int alpha_at = TAKE(X->alpha, nf * k, double);
@@ -566,7 +633,8 @@ static int steps(const Explorer *X, int id, int f, int (*keys)[MAX_N + 1], int *
     const int k = AT(X->k, int)[id], q = AT(X->facet_at, int)[id] + f;
     const int *act = AT(X->keys, int) + AT(X->key_at, int)[id];
     const int j = AT(X->tindex, int)[AT(X->tag_at, int)[q]];
-    if (AT(X->outside, unsigned char)[q]) {
+    if (AT(X->outside, unsigned char)[q] == FARKAS) return BOUNDARY;
+    if (AT(X->outside, unsigned char)[q] == OUTSIDE) {
         *size = step(act, k, -1, j, keys[0]);
         leave[0] = -1;
         return 1;
@@ -914,6 +982,30 @@ void ex_facets(const Explorer *X, double *G, double *g, int *nb_at, int *nb_n)
         memcpy(nb_n + row, AT(X->nb_n, int) + at, (size_t)nf * sizeof(int));
         row += (size_t)nf;
     }
+}
+
+/* Frees what only the exploration reads, once it is over (the active sets' table, the offers, the
+ * worker threads, the multipliers, alpha, tags, the boundary's pairs: about half of the pools), before
+ * the partition is built from the rest: the explorer then answers ex_facets and its pools alone. */
+void ex_release(Explorer *X)
+{
+#ifdef THREADS
+    workers_free(X->workers);
+    X->workers = NULL;
+#endif
+    Pool *pools[] = {&X->lam_at, &X->alpha_at, &X->outside, &X->tag_n, &X->tag_at, &X->tkind, &X->tindex, &X->lam,
+                     &X->alpha, &X->boundary, &X->list, &X->masks, &X->entry_id, &X->entry_found,
+                     &X->offer_masks, &X->offer};
+    for (size_t p = 0; p < sizeof(pools) / sizeof(pools[0]); p++) ex_drop(pools[p]);
+    free(X->slot), free(X->offer_slot);
+    X->slot = X->offer_slot = NULL, X->slots = X->offer_slots = 0;
+}
+
+/* A pool freed and emptied (empc.mpqp.kernel.Explorer.stacked, as it copies each out). */
+void ex_drop(Pool *pool)
+{
+    free(pool->data);
+    pool->data = NULL, pool->n = pool->cap = 0;
 }
 
 void ex_free(Explorer *X)

@@ -47,6 +47,8 @@ typedef struct {
     int ahead;                            /* the next found region whose facets' sets are to be queued */
     Pool offer_masks, offer;              /* results computed elsewhere (ex_offer): active set, Offer */
     int *offer_slot, offer_slots;         /* offer + 1 by hash, 0 empty; 0 slots: none offered */
+    int swept;                            /* found regions whose crossing-only state was dropped (reclaim) */
+    int live;                             /* the first stored id whose multipliers are still held */
 } Explorer;
 
 int ex_store(Explorer *X, const int *key, int k, int nf, const double *G, const double *g, const int *start,
@@ -60,6 +62,8 @@ Explorer *ex_new(const Problem *pb, Region *out, int max_regions, double margin,
                  Cover cover, Width width, int threads);
 void ex_facets(const Explorer *X, double *G, double *g, int *nb_at, int *nb_n);
 void ex_free(Explorer *X);
+void ex_release(Explorer *X);
+void ex_drop(Pool *pool);
 int ex_compute(Explorer *X, int count, const int *keys, const int *sizes, int *status, int *weak, int *lps);
 int ex_offer(Explorer *X, int count, const int *keys, const int *sizes, const int *status, const int *weak,
              const int *lps, const int *exact, const int *nf, const double *G, const double *g, const int *tag_n, const int *kind,
