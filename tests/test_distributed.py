@@ -102,8 +102,8 @@ def test_coverage_thorough_path_on_the_cluster(client, monkeypatch):
     assert serial[2]["coverage"] == serial[3]["coverage"] == "hole"
     before = sum(1 for i, _ in set(sent) if i < serial[2]["region"])
     assert before >= 5                                      # thorough facets before the hole's
-    for per_worker in (1000, 2):                            # one facet a task, and a few tasks
-        monkeypatch.setattr(empc_distributed, "THOROUGH_TASKS_PER_WORKER", per_worker)
+    for tasks in (4096, 4):                                 # one facet a task, and a few tasks
+        monkeypatch.setattr(empc_distributed, "THOROUGH_MAX_TASKS", tasks)
         with distributed.get_task_stream(client) as stream:
             on_dask = [certify_coverage(p, thorough=t, client=client)
                        for p in (partition, holed) for t in (False, True)]

@@ -389,29 +389,33 @@ def fast_cover_on_dask(client, arrays, rows, owner, per_worker=4):
     verdict, lps = np.ones(len(owner), dtype=np.uint8), np.zeros(len(owner), dtype=np.intc)
     if not len(rows):
         return verdict, lps
-    for chunk, (v, n) in _facet_tasks(client, fast_verdicts, arrays, rows, owner, per_worker,
-                                      lambda chunk: fast_verdicts(arrays, chunk, owner[chunk])):
+    tasks = _facet_tasks(client, fast_verdicts, arrays, rows, owner, lambda workers: per_worker * workers,
+                         lambda chunk: fast_verdicts(arrays, chunk, owner[chunk]))
+    for chunk, (v, n) in tasks:
         verdict[chunk], lps[chunk] = v, n
     return verdict, lps
 
 
-#: Tasks a worker for the certificate's thorough path: small ones, since one facet takes from a
-#: millisecond to minutes (the 978 thorough facets of the cart-pole at Nu = 30: seconds to over ten
-#: minutes each), and a task's overhead is about a millisecond.
-THOROUGH_TASKS_PER_WORKER = 64
+#: Tasks at most for the certificate's thorough path: one facet a task up to this many facets (then
+#: consecutive facets a task), since one facet takes from a millisecond to minutes and a task's overhead is
+#: about a millisecond. Batches of consecutive facets left the run's tail in one task: the 978 thorough
+#: facets of the cart-pole at Nu = 30 (seconds to over ten minutes each), the slowest near one region,
+#: rows after one another.
+THOROUGH_MAX_TASKS = 4096
 
 
 def thorough_on_dask(client, scaled, rows, owner, progress=None):
     """The certificate's thorough path (:func:`empc.mpqp.coverage.thorough_verdicts`) for facet rows
-    ``rows`` on the cluster: the scaled partition scattered once, the rows in consecutive batches
-    (tasks in row order, which the scheduler runs first to last). Yields (row, verdict, LP count) in row
-    order as the tasks come back, ``progress(row)`` after each task's; each facet is decided alone, so
-    these are the serial run's. Closing the generator (at a failure) cancels the tasks still running."""
+    ``rows`` on the cluster: the scaled partition scattered once, a task a facet (up to
+    THOROUGH_MAX_TASKS tasks, in row order, which the scheduler runs first to last). Yields (row,
+    verdict, LP count) in row order as the tasks come back, ``progress(row)`` after each task's; each
+    facet is decided alone, so these are the serial run's. Closing the generator (at a failure) cancels
+    the tasks still running."""
     from empc.mpqp.coverage import thorough_verdicts
 
     if not len(rows):
         return
-    tasks = _facet_tasks(client, thorough_verdicts, scaled, rows, owner, THOROUGH_TASKS_PER_WORKER,
+    tasks = _facet_tasks(client, thorough_verdicts, scaled, rows, owner, lambda workers: THOROUGH_MAX_TASKS,
                          lambda chunk: thorough_verdicts(scaled, chunk, owner[chunk]))
     try:
         for chunk, (verdicts, lps) in tasks:
@@ -422,9 +426,9 @@ def thorough_on_dask(client, scaled, rows, owner, progress=None):
         tasks.close()
 
 
-def _facet_tasks(client, function, data, rows, owner, per_worker, locally):
+def _facet_tasks(client, function, data, rows, owner, tasks, locally):
     """Yields (chunk, function(data, chunk, owner[chunk])) for consecutive chunks of ``rows``, in order,
-    computed on the cluster (``data`` scattered once, ``per_worker`` chunks a worker). A task whose
+    computed on the cluster (``data`` scattered once, ``tasks(workers)`` chunks at most). A task whose
     workers were lost for good (KilledWorker) is computed here, by ``locally(chunk)``; an exception in
     a task ends the run with one line. Closing the generator cancels the tasks not yet taken."""
     distributed = _distributed()
@@ -432,7 +436,7 @@ def _facet_tasks(client, function, data, rows, owner, per_worker, locally):
     with _scheduler_calls(address):
         workers = max(1, len(client.nthreads()))
         scattered = client.scatter(data, broadcast=True, hash=False)    # no hash of a large partition
-        bounds = np.linspace(0, len(rows), min(len(rows), per_worker * workers) + 1).astype(int)
+        bounds = np.linspace(0, len(rows), min(len(rows), tasks(workers)) + 1).astype(int)
         parts = [(rows[a:b], client.submit(function, scattered, rows[a:b], owner[rows[a:b]], pure=False, retries=2))
                  for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     try:
