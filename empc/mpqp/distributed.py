@@ -50,6 +50,11 @@ from empc.mpqp.polytope import SAME_CLOSE, LPCounter
 
 #: The sets of one task: at least (after the first waves), at most; and tasks in flight per worker.
 BATCH_MIN, BATCH_MAX, TASKS_PER_WORKER = 32, 2000, 3
+#: The tasks' candidates kept to send when the cluster is idle, at most: beyond, a candidate is left
+#: (queued again if a found region's facet leads to it). They are sent only once the sets across the
+#: found regions' facets are all out, so on a growing frontier they piled up (pop_mpqp1_095: 551,543 at
+#: 150,000 regions found, 88 MB with their hashes, of the driver's 908 MB).
+SPECULATIVE_MAX = 20_000
 #: Seconds between the driver's counts of the workers: each is a round trip to the scheduler that blocks
 #: the loop (24 ms on the loaded 2-core machine: 0.55 s of a 26 s cart-pole run when counted every second).
 WORKERS_EVERY = 5.0
@@ -243,7 +248,9 @@ class DaskDriver:
             self.data = self.client.scatter(data, broadcast=True)
         self.stats.driver_dask_seconds += time.perf_counter() - started
         self.label = data.label
-        self.requested: set[tuple] = set()
+        # hash() of every set requested (an int, not the tuple: a third of the bytes a set). Two sets of one
+        # hash (about N^2 / 2^65 for N sets) would leave one unsent: the loop computes it itself, the same region.
+        self.requested: set[int] = set()
         self.sure = deque()             # (found region, set) across the found regions' facets, in order
         self.speculative = deque()      # the tasks' candidates (one level further), sent when idle
         self.unsent: set[tuple] = set()  # of those, the ones not sent yet
@@ -275,8 +282,8 @@ class DaskDriver:
                 if key in self.inflight:        # a candidate under way: its task now holds region r's
                     future = self.inflight[key]
                     self.running[future] = min(self.running[future], self.listed + r)
-                elif key not in self.requested or key in self.unsent:     # new, or a candidate not sent yet
-                    self.requested.add(key)
+                elif hash(key) not in self.requested or key in self.unsent:     # new, or a candidate not sent yet
+                    self.requested.add(hash(key))
                     self.unsent.discard(key)
                     self.sure.append((self.listed + r, key))
             self.listed = len(order)
@@ -364,8 +371,10 @@ class DaskDriver:
 
     def _queue_speculative(self, sets):
         for key in sets:
-            if key not in self.requested:
-                self.requested.add(key)
+            if len(self.speculative) >= SPECULATIVE_MAX:
+                return
+            if hash(key) not in self.requested:
+                self.requested.add(hash(key))
                 self.unsent.add(key)
                 self.speculative.append(key)
 
