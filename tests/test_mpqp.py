@@ -479,7 +479,7 @@ def test_the_explorer_holds_the_multipliers_of_the_frontier_only():
     (reclaim in explore.c: only crossing reads them), and frees each pool as the partition is copied out
     (Explorer.stacked): at the end of the exploration its pools hold fewer multipliers than the regions
     have (pop_mpqp1_017: the frontier is a large part of its 4,142 regions, so a fifth are dropped), and
-    after the partition none of its pools. The partition is the same as without the reclaiming:
+    after the partition none of its pools, and it refuses to explore on. The partition is the same as without the reclaiming:
     test_compiled_exploration_is_the_python_one (slow) compares it with the Python loop's."""
     problem = pop_problem(16)
     enumerator = solver._CompiledEnumerator(problem, 100_000, None)
@@ -493,6 +493,8 @@ def test_the_explorer_holds_the_multipliers_of_the_frontier_only():
         assert np.mean(lam_at < 0) > 0.15
         partition = enumerator.partition(elapsed)
         assert all(getattr(state, name).n == 0 for name in ("G", "g", "Kz", "kz", "lam", "alpha", "keys", "nbs"))
+        with pytest.raises(RuntimeError, match="released"):
+            explorer.lookup(partition[0].active)
     finally:
         enumerator.close()
     assert len(partition) == len(k)

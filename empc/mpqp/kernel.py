@@ -317,6 +317,7 @@ class Explorer:
             raise MemoryError("the kernel's explorer")
         self.state = ctypes.cast(self._x, ctypes.POINTER(_ExplorerState)).contents
         self._key = np.empty(region.problem.m + 1, np.intc)
+        self._released = False                   # by stacked: the C's tables and most pools freed
 
     def close(self):
         """Free the C's pools (the regions are copied out by :meth:`stacked`)."""
@@ -339,6 +340,12 @@ class Explorer:
     def _failed(self, error):
         self._error = self._error or error
         self.state.failed = 1
+
+    def _open(self):
+        """RuntimeError once :meth:`stacked` has released the exploration's state (the C would read
+        freed pools)."""
+        if self._released:
+            raise RuntimeError("the explorer's pools were released by stacked(): the exploration is over")
 
     def _call(self, function, *args, lowest=0):
         """function(explorer, *args) of the C, which may call back: its code, or the error a code below
@@ -375,23 +382,28 @@ class Explorer:
     def lookup(self, key) -> int:
         """The id of the region of the sorted active set ``key`` (the one found if found; computed if
         new), or -1 if it has none."""
+        self._open()
         self._key[:len(key)] = key
         return self._call(self._lib.ex_lookup, self._key.ctypes.data, len(key), lowest=-1)
 
     def add(self, id) -> int:
         """The region ``id`` found: its index among the regions found."""
+        self._open()
         return self._call(self._lib.ex_add, id)
 
     def push(self, r):
         """Region r found across the facet being covered."""
+        self._open()
         self._check(self._lib.ex_push(self._x, r))
 
     def explore(self, budget) -> bool:
         """Cross the facets of up to ``budget`` more regions; whether all found are crossed."""
+        self._open()
         return bool(self._call(self._lib.ex_explore, budget))
 
     def store(self, key, G, g, tags, outside, alpha, lam, center, radius, Kz, kz) -> int:
         """Store a region the Python finished (its tags as lists of (kind, index) per facet); its id."""
+        self._open()
         start = np.cumsum([0] + [len(t) for t in tags], dtype=np.intc)
         flat = np.array([tag for t in tags for tag in t], dtype=np.intc).reshape(-1, 2)
         kind, index = np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1])
@@ -407,6 +419,7 @@ class Explorer:
         """The regions of ``sets`` (sorted active sets) by critical_region, apart from any exploration
         (ex_compute): their statuses, the regions stored (this explorer's pools from ``first`` on, where
         it held ``first`` regions before) and the sets one step across their facets (ex_ahead)."""
+        self._open()
         keys, sizes = flat_sets(sets)
         count, first = len(sizes), self.state.k.n
         status, weak, lps = (np.empty(count, np.intc) for _ in range(3))
@@ -435,6 +448,7 @@ class Explorer:
     def offer(self, computed: Computed):
         """Results of :meth:`compute` (on any explorer of the same problem), taken by the exploration in
         place of computing those sets (ex_offer); sets offered before are left."""
+        self._open()
         arrays = [computed.keys, computed.sizes, computed.status, computed.weak, computed.lps, computed.exact] + \
             [np.ascontiguousarray(computed.regions[name], _POOLS[name]) for name in _OFFERED]
         self._check(self._lib.ex_offer(self._x, len(computed.sizes), *(a.ctypes.data for a in arrays)))
@@ -443,6 +457,7 @@ class Explorer:
         """The sets one step across the unresolved facets of stored regions ``ids`` (ex_ahead: a dual
         facet's set less i, a primal facet's exchanges), neither in the table nor offered: (position in
         ids of the region, set) pairs."""
+        self._open()
         ids = np.ascontiguousarray(ids, np.intc)
         if not len(ids):
             return []
@@ -468,10 +483,12 @@ class Explorer:
 
     def order(self, r) -> int:
         """The id of found region r."""
+        self._open()
         return int(self._pool("order", r, 1)[0])
 
     def region(self, id) -> StoredRegion:
         """Stored region ``id``, copied."""
+        self._open()
         (k, nf, key_at, facet_at), n, nv = (int(self._pool(name, id, 1)[0]) for name in
                                             ("k", "nf", "key_at", "facet_at")), self.n, self.nv
         return StoredRegion(id, tuple(self._pool("keys", key_at, k).tolist()),
@@ -485,8 +502,10 @@ class Explorer:
         caller's to overwrite. Once, at the end: what only the exploration reads is freed first
         (ex_release), and each pool as it is copied out, so that the driver holds the partition and
         the pools not yet copied, not both whole."""
+        self._open()
         n, nv = self.n, self.nv
         self._lib.ex_release(self._x)
+        self._released = True
         pool = functools.partial(self._pool, copy=False)
         order = self._pool("order")
         bounds = np.concatenate([[0], np.cumsum(pool("nf")[order])])
@@ -512,12 +531,14 @@ class Explorer:
     def boundary(self, block=1 << 16):
         """The rows [G_f, g_f] of the facets found to bound Theta_f, in blocks of ``block`` (each
         facet is found from every region beside it: the caller de-duplicates a block at a time)."""
+        self._open()
         pool = functools.partial(self._pool, copy=False)
         pairs = pool("boundary").reshape(-1, 2)
         facet_at, G, g = pool("facet_at"), pool("G").reshape(-1, self.n), pool("g")
         for at in range(0, len(pairs), block):
             rows = facet_at[pairs[at:at + block, 0]] + pairs[at:at + block, 1]
             yield np.column_stack([G[rows], g[rows]])
+
 
 #: The ctypes mirrors of the C's structs, checked against the library's layout tables when it loads.
 MIRRORS = (Mirror("Problem", _Problem), Mirror("Region", _Region), Mirror("Pool", _Pool),

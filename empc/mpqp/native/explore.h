@@ -25,7 +25,10 @@ typedef struct Workers Workers;
  * offsets of its multipliers (lam, k x (n + 1)) and of its facets' alpha (nf x k), its ball, its law.
  * Per facet: the row G t <= g, the tags (count, offset in tkind / tindex), whether its entering
  * constraint is outside the span (outside), its neighbours once resolved (count, offset in nbs). Per
- * region found, in order: its id (order). Facets bounding Theta_f: (id, facet) pairs (boundary). */
+ * region found, in order: its id (order). Facets bounding Theta_f: (id, facet) pairs (boundary).
+ * Once a region is crossed its multipliers and (unless reverse may read them again) alpha are dropped as
+ * the pools grow (reclaim: lam_at, alpha_at -1, the pools compacted); ex_release frees what only the
+ * exploration reads when it is over, ex_drop a pool once copied out. */
 typedef struct {
     Pool k, nf, key_at, facet_at, lam_at, alpha_at, radius, center, Kz, kz;
     Pool keys, G, g, outside, tag_n, tag_at, nb_n, nb_at, tkind, tindex, lam, alpha, nbs, order, boundary, list;
