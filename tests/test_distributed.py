@@ -168,6 +168,19 @@ def test_point_location_on_the_cluster(client, monkeypatch):
     assert len(serial.leaf_region) > len(partition) > 150          # a tree grown over several rounds
 
 
+def test_the_sets_listed_a_chunk_at_a_time(client, monkeypatch):
+    """With the sets waiting to be sent capped at one (SURE_MIN, SURE_ROUNDS), the driver lists the found
+    regions' sets 8 regions at a time (LIST_CHUNK), only once the queue is empty, and the loop waits for
+    them: the same partition (cart-pole Nu = 6, 185 regions)."""
+    monkeypatch.setattr(empc_distributed, "SURE_MIN", 1)
+    monkeypatch.setattr(empc_distributed, "SURE_ROUNDS", 0)
+    monkeypatch.setattr(empc_distributed, "LIST_CHUNK", 8)
+    problem = build_mpqp(example("cartpole_2n", **{"mpc.control_horizon": 6}))
+    serial = solve_mpqp(problem)
+    assert len(serial) > 20 * 8
+    assert_same_partition(serial, solve_mpqp(problem, client=client))
+
+
 @pytest.mark.parametrize("name", ["duplicated rows", "zero multiplier", "weakly active everywhere",
                                   "cart-pole, N = 40, cond(H) ~ 8e7"])
 def test_degenerate_partitions_as_serial(client, name):

@@ -55,6 +55,13 @@ BATCH_MIN, BATCH_MAX, TASKS_PER_WORKER = 32, 2000, 3
 #: found regions' facets are all out, so on a growing frontier they piled up (pop_mpqp1_095: 551,543 at
 #: 150,000 regions found, 88 MB with their hashes, of the driver's 908 MB).
 SPECULATIVE_MAX = 20_000
+#: The sets across found regions' facets waiting to be sent before more found regions are listed, at
+#: most: this many rounds of full tasks, and at least SURE_MIN sets. On a growing frontier the regions found
+#: ran far ahead of the tasks (pop_mpqp1_095 on 2 workers: 398,131 sets waiting, about 70 MB as tuples,
+#: at 150,000 regions found).
+SURE_ROUNDS, SURE_MIN = 8, 100_000
+#: Found regions listed at a time (one ex_ahead call) while the queue is short.
+LIST_CHUNK = 1024
 #: Seconds between the driver's counts of the workers: each is a round trip to the scheduler that blocks
 #: the loop (24 ms on the loaded 2-core machine: 0.55 s of a 26 s cart-pole run when counted every second).
 WORKERS_EVERY = 5.0
@@ -276,9 +283,12 @@ class DaskDriver:
 
     def queue_found(self, order):
         """Queue the sets across the facets of the regions found since the last call (``order``: the
-        found regions' ids), each with the position of the region it crosses from."""
-        if len(order) > self.listed:
-            for r, key in self.explorer.ahead(order[self.listed:]):
+        found regions' ids), each with the position of the region it crosses from, while few enough wait
+        to be sent (SURE_ROUNDS; the loop crosses only listed regions)."""
+        most = max(SURE_MIN, SURE_ROUNDS * BATCH_MAX * TASKS_PER_WORKER * self.workers)
+        while len(order) > self.listed and (len(self.sure) < most or not self.sure):
+            end = min(len(order), self.listed + LIST_CHUNK)
+            for r, key in self.explorer.ahead(order[self.listed:end]):
                 if key in self.inflight:        # a candidate under way: its task now holds region r's
                     future = self.inflight[key]
                     self.running[future] = min(self.running[future], self.listed + r)
@@ -286,7 +296,7 @@ class DaskDriver:
                     self.requested.add(hash(key))
                     self.unsent.discard(key)
                     self.sure.append((self.listed + r, key))
-            self.listed = len(order)
+            self.listed = end
 
     def ready_until(self) -> float:
         """The first found region whose sets have not all come back (inf: all have)."""
