@@ -68,6 +68,7 @@ def main():
     parser.add_argument("--max", type=int, default=10**6, help="max_regions")
     parser.add_argument("--seconds", type=float, default=None)
     parser.add_argument("--limit-gb", type=float, default=None)
+    parser.add_argument("--save", default=None, help="pickle the partition here (for certify_saved.py certify)")
     args = parser.parse_args()
     import empc
     from empc.errors import BudgetError
@@ -136,7 +137,11 @@ def main():
         arrays = [r.E, r.e, r.offsets, r.K, r.k, r.centers, r.radii, *(np.asarray(getattr(ragged, name)) for ragged
                   in (r.actives, r.neighbours) for name in ("values", "at", "count"))]
         out.update(partition_bytes_a_region=round(sum(a.nbytes for a in arrays) / regions),
-                   hash=saved.digest(partition))
+                   hash=saved.digest(partition), stats={k: v for k, v in partition.stats.items() if k != "cluster"})
+        if args.save:
+            import pickle
+
+            Path(args.save).write_bytes(pickle.dumps(partition, protocol=5))
     else:
         out["stopped"] = seen["stopped"]
     saved.report(**out)
