@@ -77,15 +77,17 @@ def main():
     seen = {}
     partition_of, close_of = solver._CompiledEnumerator.partition, solver._CompiledEnumerator.close
 
+    def snapshot(explorer):
+        seen.update(pools=pools(explorer), found=explorer.state.order.n, crossed=explorer.state.head)
+
     def at_partition(self, elapsed):               # the exploration is over: its pools, then the partition
-        seen.update(pools=pools(self.explorer), found=self.explorer.state.order.n, crossed=self.explorer.state.head)
+        snapshot(self.explorer)
         sampler.phase = "partition"
         return partition_of(self, elapsed)
 
     def at_close(self):                            # a run stopped early: its pools as they were
         if "pools" not in seen and self.explorer.state is not None:
-            seen.update(pools=pools(self.explorer), found=self.explorer.state.order.n,
-                        crossed=self.explorer.state.head)
+            snapshot(self.explorer)
         close_of(self)
 
     solver._CompiledEnumerator.partition, solver._CompiledEnumerator.close = at_partition, at_close
