@@ -127,7 +127,7 @@ def test_the_fast_and_thorough_paths_agree(partitions, name):
 def test_the_fast_path_settles_the_facets_between_neighbours(cartpole_nu):
     """On cart-pole Nu = 10 every facet with a neighbour listed is covered by the C, no facet left to the
     Python, and with far fewer LPs than the thorough path solves."""
-    from empc.mpqp import coverage
+    from empc.mpqp import coverage, region_index
     from empc.mpqp.kernel import KERNEL
     if KERNEL is None:
         pytest.skip("no compiled kernel")
@@ -344,7 +344,7 @@ def test_a_region_found_beyond_many_pieces_is_removed_from_them_at_once(monkeypa
 def test_the_point_location_index_gives_the_full_scan(cartpole_nu, monkeypatch):
     """The regions' boxes and the sorted scan of a large partition (here forced on a small one) locate
     the same regions in the same order as a scan of every region: the same reports, LP counts included."""
-    from empc.mpqp import coverage
+    from empc.mpqp import coverage, region_index
     from empc.mpqp.kernel import KERNEL
     if KERNEL is None:
         pytest.skip("no compiled kernel")
@@ -353,7 +353,7 @@ def test_the_point_location_index_gives_the_full_scan(cartpole_nu, monkeypatch):
              (without(partition, 178), True), (without(fan(60), 20), False)]
     scanned = [certify_coverage(p, thorough=t) for p, t in cases]
     assert [r["coverage"] for r in scanned] == ["certified", "hole", "hole", "undecided", "hole"]
-    monkeypatch.setattr(coverage, "_INDEX_MIN", 0)
+    monkeypatch.setattr(region_index, "INDEX_MIN", 0)
     assert [certify_coverage(p, thorough=t) for p, t in cases] == scanned
     scaled = coverage._Scaled(partition)
     lo, hi = scaled.boxes()

@@ -328,6 +328,39 @@ REGION_CASES = {
 }
 
 
+def test_the_pieces_left_are_located_by_the_regions_boxes_as_by_a_scan(monkeypatch):
+    """The facet pieces that cover_facet leaves (26 on pop_mpqp1_040) are checked against the finished
+    partition (_settle_deferred), their points located by a RegionIndex: from _INDEXED_PIECES pieces
+    among the regions whose proved boxes may hold them (forced here), else by a test of every region.
+    Each point's regions are those a brute-force test finds (to rounding), and the partition, Theta_f and
+    every count are the same either way."""
+    from empc.mpqp.region_index import RegionIndex
+    if KERNEL is None:
+        pytest.skip("no compiled kernel")
+    problem = pop_problem(39)
+    located = collections.Counter()
+
+    def checked(self, t, _containing=RegionIndex.containing):
+        found = _containing(self, t)
+        v = np.maximum.reduceat(self.E @ t - self.e, self.offsets[:-1])      # to rounding (C and BLAS sums)
+        assert set(np.flatnonzero(v <= tol.LOCATE - 1e-15)) <= set(found) <= set(np.flatnonzero(v <= tol.LOCATE + 1e-15))
+        located["boxes" if self._grid else "scan"] += 1
+        located["found"] += len(found)
+        return found
+
+    monkeypatch.setattr(RegionIndex, "containing", checked)
+    scanned = solve_mpqp(problem)
+    monkeypatch.setattr(solver, "_INDEXED_PIECES", 0)
+    monkeypatch.setattr(solver, "INDEX_MIN", 0)
+    boxed = solve_mpqp(problem)
+    assert located["scan"] == located["boxes"] > 26 and located["found"] > 0
+    assert [r.active for r in boxed] == [r.active for r in scanned]
+    for a, b in zip(boxed.feasible_set, scanned.feasible_set):
+        assert np.array_equal(a, b)
+    assert {k: v for k, v in boxed.stats.items() if k != "time"} == \
+        {k: v for k, v in scanned.stats.items() if k != "time"}
+
+
 def test_feasible_set_holds_every_region_and_feasible_theta():
     """Theta_f's rows hold on the whole feasible set: on pop_mpqp1_040 a point-wise cover meets the
     boundary at a piece near a corner of Theta_f, and that facet's row, taken as a facet of Theta_f,

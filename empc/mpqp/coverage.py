@@ -43,8 +43,8 @@ Two paths decide a facet, by this rule:
   DAQP or HiGHS taken as they answer, Qhull vertices of R dropping the rows of R' that all of F's
   vertices satisfy), which alone reports holes and 'undecided'. Its point location, a test of every
   region in C, is most of its time on a large partition (88 % on the cart-pole at Nu = 30); from
-  ``_INDEX_MIN`` regions it tests only the regions whose bounding boxes (proved by LPs, once) may hold
-  the point, which gives the same regions in the same order.
+  ``INDEX_MIN`` regions it tests only the regions whose bounding boxes (proved by LPs, once) may hold
+  the point, which gives the same regions in the same order (empc/mpqp/region_index.py).
 
 Facets on a hyperplane of Theta_f's H-representation (to ``SAME_CLOSE``) bound Theta_f and are not
 examined. ``thorough=True`` sends every other facet to the thorough path (for comparison). A failure
@@ -65,7 +65,6 @@ So no hole of Theta_f is wider than about ``tol.COVER_OFFSET`` (scaled units).
 from __future__ import annotations
 
 import dataclasses
-import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -76,11 +75,11 @@ from empc.blas import one_blas_thread
 from empc.mpqp.kernel import KERNEL
 from empc.mpqp.polytope import SAME_CLOSE, LPCounter, chebyshev, hyperplane_basis, row_norms, same_hyperplane, vertices
 from empc.mpqp.qp import solve_qp
+from empc.mpqp.region_index import RegionIndex
 
 _MAX_PIECES = 5000     # pieces of one facet examined before the facet is reported as undecided
 _C_MAX_PIECES = 20000  # pieces of one facet the C examines before it leaves the facet to the Python
 _CHUNK = 16384         # facets per batch of the fast path (between progress reports)
-_INDEX_MIN = 10000     # regions from which the point location uses a grid of boxes (a scan of all: ~0.1 ms)
 
 
 class _Scaled:
@@ -100,60 +99,22 @@ class _Scaled:
         self.centers, self.neighbours = regions.centers, regions.neighbours
         self.boundary = _scaled_rows(*partition.feasible_set, self.c, self.s)
         self.A, self.b, self.B = p.A, p.b + p.B @ self.c, p.B * self.s      # A z <= b + B t
+        # the point location (its boxes built at their first use; pickled without them)
+        self.index = RegionIndex(self.E, self.e, self.offsets, (self.centers - self.c) / self.s)
         self._caches()
 
     def _caches(self):
         self._vertices = {}                  # region: (its vertices or None, the LPs they cost)
-        self._local = threading.local()      # containing's buffers, one set a thread
-        self._grid, self._lock = None, threading.Lock()
 
     def __getstate__(self):
-        return {k: v for k, v in self.__dict__.items() if k not in ("_vertices", "_local", "_grid", "_lock")}
+        return {k: v for k, v in self.__dict__.items() if k != "_vertices"}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         self._caches()
 
     def boxes(self):
-        """Each region's bounding box (lo, hi: count x n), of the region relaxed by ``tol.LOCATE`` within
-        |t| <= 1 + LOCATE, from bounds the LPs' multipliers prove (lp_bounds in native/lp.c, padded by
-        1e-9 for rounding; +-inf where none is proved): a point outside it is in no region's relaxation."""
-        n = self.E.shape[1]
-        C = np.ascontiguousarray(np.vstack([np.eye(n), -np.eye(n)]))
-        E, e = np.ascontiguousarray(self.E), np.ascontiguousarray(self.e + tol.LOCATE)
-        centres = np.ascontiguousarray((self.centers - self.c) / self.s)
-        bound = np.array([KERNEL.lp_bounds(E[a:b], e[a:b], C, centres[r], 1.0 + tol.LOCATE)
-                          for r, (a, b) in enumerate(zip(self.starts.tolist(), self.ends.tolist()))]).reshape(-1, 2 * n)
-        return -bound[:, n:] - 1e-9, bound[:, :n] + 1e-9
-
-    def _index(self):
-        """The point location's index (built at its first use, for ``_INDEX_MIN`` regions or more; None
-        below that or without the kernel): the regions' boxes, and the regions reordered along the axis
-        where the boxes are narrowest, in two runs: those of width at most ``reach`` (4 times the median)
-        sorted by their box's low end (clipped at the box |t| <= 1 + LOCATE), so that a point's
-        candidates are one contiguous range, then the wider ones. Rows, offsets and boxes are copied in
-        that order for the C's contiguous scan."""
-        with self._lock:
-            if self._grid is None:
-                self._grid = False
-                if KERNEL is not None and len(self.starts) >= _INDEX_MIN:
-                    lo, hi = self.boxes()
-                    edge = 1.0 + tol.LOCATE         # no point beyond it is located
-                    low = np.maximum(lo, -edge)
-                    widths = np.minimum(hi, edge) - low
-                    axis = int(np.argmin(np.median(widths, axis=0)))
-                    reach = 4.0 * float(np.median(widths[:, axis]))
-                    narrow = widths[:, axis] <= reach
-                    order = np.concatenate([np.flatnonzero(narrow)[np.argsort(lo[narrow, axis], kind="stable")],
-                                            np.flatnonzero(~narrow)])
-                    sizes = (self.ends - self.starts)[order]
-                    rows = np.repeat(self.starts[order] - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
-                    self._grid = _Index(order, axis, reach, int(narrow.sum()),
-                                        np.ascontiguousarray(low[order[:narrow.sum()], axis]),
-                                        np.ascontiguousarray(self.E[rows]), np.ascontiguousarray(self.e[rows]),
-                                        np.concatenate([[0], np.cumsum(sizes)]).astype(np.intc),
-                                        np.ascontiguousarray(lo[order]), np.ascontiguousarray(hi[order]))
-            return self._grid
+        return self.index.boxes()
 
     def rows(self, i):
         a, b = self.starts[i], self.ends[i]
@@ -175,62 +136,9 @@ class _Scaled:
         return self.c + self.s * t
 
     def containing(self, t):
-        """Indices of the regions that contain t (to ``tol.LOCATE``), deepest first; with the kernel by
-        the C (regions_holding in native/cover.c: a region is left at its first row violated). In a
-        large partition only the regions whose boxes may hold t are tested (:meth:`_index`), by the same
-        C: the same regions, values and order (by value, then index) as a test of every region."""
-        if np.any(np.abs(t) > 1 + tol.LOCATE) or not len(self.starts):
-            return []
-        if KERNEL is None:
-            v = np.maximum.reduceat(self.E @ t - self.e, self.starts)
-            inside = np.flatnonzero(v <= tol.LOCATE)
-            return inside[np.argsort(v[inside], kind="stable")].tolist()
-        local = self._local
-        if not hasattr(local, "found"):
-            local.found, local.value = np.empty(len(self.starts), dtype=np.intc), np.empty(len(self.starts))
-            local.contiguous = (np.ascontiguousarray(self.E), np.ascontiguousarray(self.e),
-                                np.ascontiguousarray(self.offsets, dtype=np.intc))
-        E, e, offsets = local.contiguous
-        grid = self._index()
-        t = np.ascontiguousarray(t, dtype=float)
-        if not grid:
-            count = KERNEL.lib.regions_holding(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data,  # cover.h
-                                               len(offsets) - 1, None, None, t.ctypes.data, tol.LOCATE,
-                                               local.found.ctypes.data, local.value.ctypes.data)
-            found, v = local.found[:count], local.value[:count]
-            return found[np.argsort(v, kind="stable")].tolist()
-        n, x = E.shape[1], float(t[grid.axis])
-        a = int(np.searchsorted(grid.low, x - grid.reach - 1e-12, side="left"))
-        b = int(np.searchsorted(grid.low, x, side="right"))
-        found, values = [], []
-        for first, last in ((a, b), (grid.narrow, len(grid.order))):       # the candidates, then the wide
-            if last > first:
-                count = KERNEL.lib.regions_holding(n, grid.E.ctypes.data, grid.e.ctypes.data,
-                                                   grid.offsets.ctypes.data + 4 * first, last - first,
-                                                   grid.lo.ctypes.data + 8 * n * first,
-                                                   grid.hi.ctypes.data + 8 * n * first, t.ctypes.data, tol.LOCATE,
-                                                   local.found.ctypes.data, local.value.ctypes.data)
-                found.append(grid.order[first + local.found[:count]])
-                values.append(local.value[:count].copy())
-        found, values = np.concatenate(found), np.concatenate(values)
-        return found[np.lexsort((found, values))].tolist()     # by value, then index: as the scan of all
-
-
-@dataclasses.dataclass(frozen=True)
-class _Index:
-    """:meth:`_Scaled._index`: the regions in scan order (``order``), the axis, the narrow regions'
-    width bound and count and their boxes' low ends (sorted), their rows, offsets and boxes copied."""
-
-    order: np.ndarray
-    axis: int
-    reach: float
-    narrow: int
-    low: np.ndarray
-    E: np.ndarray
-    e: np.ndarray
-    offsets: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
+        """Indices of the regions that contain t (to ``tol.LOCATE``), deepest first
+        (:class:`~empc.mpqp.region_index.RegionIndex`)."""
+        return self.index.containing(t)
 
 
 def _scaled_rows(E, e, c, s):

@@ -46,6 +46,7 @@ from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import lexicographic, polytope
 from empc.mpqp.kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, Explorer, RegionKernel, StoredRegion
 from empc.mpqp.partition import Partition, Ragged, Regions
+from empc.mpqp.region_index import INDEX_MIN, RegionIndex
 from empc.mpqp.polytope import (
     SAME_CLOSE,
     LPCounter,
@@ -63,7 +64,7 @@ _min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 DUAL, PRIMAL, BOX = 0, 1, 2
 WINNER_MARGIN = 1e-6    # the ratio test's winner at a point: by this, with the other facets this far
 _MAX_PIECES = 1000      # pieces of one facet covered point-wise before the rest is reported unresolved
-_NEAR = 1e-3            # _settle_deferred: regions within this of a reference point are searched near it
+_INDEXED_PIECES = 1000  # _settle_deferred: pieces from which the regions' boxes locate their points
 COMPILED_EXPLORATION = True     # the exploration in C where the kernel is built (False: the Python loop)
 
 
@@ -557,23 +558,26 @@ class _Enumerator:
         (:func:`_relaxed_minus`)."""
         return _minus_relaxed(lp, [piece], [(nb.G, nb.g) for nb in beyond], normal, offset, x0, N)
 
-    def _settle_deferred(self, G, g, bounds):
+    def _settle_deferred(self, G, g, bounds, centers):
         """The facet pieces that :meth:`cover_facet` left (``self.deferred``), checked against the
-        finished partition (all regions' rows G t <= g, region r's bounds[r]:bounds[r + 1]) as the
-        coverage certificate checks a piece: from its Chebyshev centre p, every region that holds a
-        point p + h normal (h = 1e-9, 1e-8, 1e-7) to tol.COVER_SLACK, and is not on the facet's side
-        (no facet on its hyperplane with its orientation), is removed relaxed (:func:`_relaxed_minus`);
-        where none removes anything, an LP says whether the QP is infeasible beyond (the piece bounds
-        Theta_f). Counts in ``self.unresolved`` the pieces that none covers and whose centre comes
-        back (no progress). The regions near p are looked for among those within _NEAR of a reference
-        point, found with one product over all rows and kept while p stays within _NEAR - 2e-7 of it
-        (rows have unit norm: a region farther than that from the reference is farther than 2e-7 from
-        p): the deferred pieces of a facet lie close together."""
+        finished partition (all regions' rows G t <= g, region r's bounds[r]:bounds[r + 1], a point
+        inside each at ``centers``) as the coverage certificate checks a piece: from its Chebyshev
+        centre p, every region that holds a point p + h normal (h = 1e-9, 1e-8, 1e-7) to
+        tol.COVER_SLACK, and is not on the facet's side (no facet on its hyperplane with its
+        orientation), is removed relaxed (:func:`_relaxed_minus`); where none removes anything, an LP
+        says whether the QP is infeasible beyond (the piece bounds Theta_f). Counts in
+        ``self.unresolved`` the pieces that none covers and whose centre comes back (no progress). The
+        points are located as the certificate locates them (:class:`RegionIndex`); from
+        _INDEXED_PIECES pieces among the regions whose proved boxes may hold them (a scan of every
+        region for each point would take about 4 h for the 89,767 pieces left on pop_mpqp1_051's
+        972,115 regions)."""
         if not self.deferred:
             return
-        starts, nonempty = bounds[:-1], bounds[1:] > bounds[:-1]
+        assert tol.COVER_SLACK == tol.LOCATE            # the index locates to LOCATE
+        index = RegionIndex(G, g, bounds, centers,
+                            boxes_from=INDEX_MIN if len(self.deferred) >= _INDEXED_PIECES else np.inf)
+        nonempty = bounds[1:] > bounds[:-1]
         steps = np.array([1e-9, 1e-8, 1e-7])
-        near = None                         # (reference point, regions near it, their rows, their starts)
         for piece, normal, offset, x0, N in self.deferred:
             pieces, seen = [piece], set()
             while pieces:
@@ -587,18 +591,8 @@ class _Enumerator:
                     self.unresolved += 1
                     continue
                 seen.add(spot)
-                if near is None or np.linalg.norm(center - near[0]) > _NEAR - 2e-7:
-                    regions = np.flatnonzero((np.maximum.reduceat(G @ center - g, starts) <= _NEAR) & nonempty)
-                    rows = np.concatenate([np.arange(bounds[r], bounds[r + 1]) for r in regions] + [[]]).astype(np.intp)
-                    near = center, regions, rows, np.cumsum([0] + [bounds[r + 1] - bounds[r] for r in regions[:-1]])
-                _, regions, rows, local = near
-                if not len(regions):
-                    holds = np.zeros(0, dtype=bool)
-                else:
-                    points = center + steps[:, None] * normal
-                    holds = np.min(np.maximum.reduceat(G[rows] @ points.T - g[rows, None], local, axis=0),
-                                   axis=1) <= tol.COVER_SLACK
-                beyond = [(G[bounds[r]:bounds[r + 1]], g[bounds[r]:bounds[r + 1]]) for r in regions[holds].tolist()]
+                holding = sorted({r for h in steps for r in index.containing(center + h * normal) if nonempty[r]})
+                beyond = [(G[bounds[r]:bounds[r + 1]], g[bounds[r]:bounds[r + 1]]) for r in holding]
                 beyond = [(Gr, gr) for Gr, gr in beyond         # not those on the facet's side
                           if not np.any(same_hyperplane(Gr, gr, normal, offset, tol.COVER_OFFSET))]
                 parts = _minus_relaxed(self.lp, [(A, b)], beyond, normal, offset, x0, N)
@@ -671,7 +665,7 @@ class _Enumerator:
     def partition(self, elapsed) -> Partition:
         p, c, s = self.problem, self.c, self.s
         G, g, bounds, Kz, kz, centers, radii, actives, neighbours = self.stacked()
-        self._settle_deferred(G, g, bounds)
+        self._settle_deferred(G, g, bounds, centers)
         E, e = _to_theta(G, g, c, s, overwrite=True)          # all regions' rows at once
         K = np.divide(Kz, s, out=Kz)                          # z = Kz t + kz,  t = (theta - c) / s
         regions = Regions(E, e, bounds, K, kz - np.einsum("rij,j->ri", K, c), c + s * centers, radii, actives,
