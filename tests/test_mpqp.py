@@ -328,6 +328,35 @@ REGION_CASES = {
 }
 
 
+def test_the_grids_of_boxes_locate_as_a_scan_of_every_region():
+    """RegionIndex from its grids of proved boxes (pop_mpqp1_006: 2,375 regions, three levels of cells)
+    names the same regions, in the same order, as the C test of every region: at random points, at the
+    regions' centres and at points of their facets' hyperplanes; and the regions named hold the point."""
+    from empc.mpqp import coverage
+    from empc.mpqp.region_index import RegionIndex
+    if KERNEL is None:
+        pytest.skip("no compiled kernel")
+    scaled = coverage._Scaled(solve_mpqp(pop_problem(5)))
+    centres = (scaled.centers - scaled.c) / scaled.s
+    grid = RegionIndex(scaled.E, scaled.e, scaled.offsets, centres, boxes_from=0)
+    scan = RegionIndex(scaled.E, scaled.e, scaled.offsets, centres, boxes_from=np.inf)
+    assert len(grid._index().levels) >= 2 and not scan._index()
+    rng = np.random.default_rng(4)
+    rows = rng.choice(len(scaled.e), 300, replace=False)
+    owner = np.searchsorted(scaled.offsets, rows, side="right") - 1
+    on_facets = centres[owner] - (np.einsum("ij,ij->i", scaled.E[rows], centres[owner]) - scaled.e[rows])[:, None] * scaled.E[rows]
+    points = np.vstack([rng.uniform(-1, 1, (300, centres.shape[1])), centres[rng.choice(len(centres), 300)], on_facets])
+    named = 0
+    for t in points:
+        found = grid.containing(t)
+        assert found == scan.containing(t)
+        for r in found:
+            G, g = scaled.rows(r)
+            assert np.max(G @ t - g) <= tol.LOCATE + 1e-15
+        named += len(found)
+    assert named > 600          # each centre in its region at least; most facet points in two
+
+
 def test_the_pieces_left_are_located_by_the_regions_boxes_as_by_a_scan(monkeypatch):
     """The facet pieces that cover_facet leaves (26 on pop_mpqp1_040) are checked against the finished
     partition (_settle_deferred), their points located by a RegionIndex: from _INDEXED_PIECES pieces

@@ -3,12 +3,16 @@
 
 Used where a point of a facet piece is located among all regions: the coverage certificate's thorough
 path (empc/mpqp/coverage.py) and the enumerator's last check of the pieces it left
-(empc/mpqp/solver.py). Below ``INDEX_MIN`` regions, or without the compiled kernel, every region is
-tested (in C: a region is left at its first row violated). From ``INDEX_MIN`` regions only those whose
-bounding boxes may hold t are: each box proved once by LPs (``lp_bounds`` in native/lp.c), the
-regions sorted along the axis where the boxes are narrowest, so that a point's candidates are one
-contiguous run. Both give the same regions, in the same order (by value, then index)."""
+(empc/mpqp/solver.py). Below ``boxes_from`` regions (``INDEX_MIN``), or without the compiled kernel,
+every region is tested (in C: a region is left at its first row violated). From there on only those
+whose bounding boxes may hold t are: each box proved once by LPs (``lp_bounds`` in native/lp.c), and
+listed in the cells of a grid over the 3 axes where the boxes are narrowest (cells about as wide as
+the median box) that it meets; a point's candidates are its cell's list, plus the few regions whose
+boxes span too many cells to be listed. Both give the same regions, in the same order (by value, then
+index).
 
+A sort along one axis, the index before, left 79 % of pop_mpqp1_051's 972,115 regions as candidates at
+the points the enumerator's last check locates, where 0.3 % of the boxes hold them."""
 from __future__ import annotations
 
 import dataclasses
@@ -20,21 +24,36 @@ from empc import tolerances as tol
 from empc.mpqp.kernel import KERNEL
 
 INDEX_MIN = 10000     # regions from which the boxes are used (a test of every region: ~0.1 ms a point)
+EDGE = 1.0 + tol.LOCATE   # no point beyond |t| <= EDGE is located
+_AXES = 3             # the grids' axes
+_MAX_CELLS = 64       # cells along an axis, at most
+_WIDE_CELLS = 64      # a region whose box meets more cells is tested at every point
 
 
 @dataclasses.dataclass(frozen=True)
-class _Index:
-    """The regions in scan order (``order``), the axis, the narrow regions' width bound and count and
-    their boxes' low ends (sorted), their rows, offsets and boxes copied in that order."""
+class _Level:
+    """Cells over the grid's axes (``cells`` along each, of ``width``, from -EDGE), numbered row-major;
+    cell c lists the regions ``members[start[c]:start[c + 1]]`` (ascending) whose boxes meet it."""
 
-    order: np.ndarray
-    axis: int
-    reach: float
-    narrow: int
-    low: np.ndarray
-    E: np.ndarray
-    e: np.ndarray
-    offsets: np.ndarray
+    cells: np.ndarray
+    width: np.ndarray
+    start: np.ndarray
+    members: np.ndarray
+
+    def listed(self, t):
+        """The regions listed in t's cell (a box holding t meets it: the cell is monotone in t)."""
+        k = np.clip(np.floor((t + EDGE) / self.width).astype(np.int64), 0, self.cells - 1)
+        c = int(np.ravel_multi_index(tuple(k), tuple(self.cells)))
+        return self.members[self.start[c]:self.start[c + 1]]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Grid:
+    """Grids over ``axes``, the finest first, each twice as coarse as the one before; a region is listed in
+    the finest whose cells its box meets at most ``_WIDE_CELLS`` of. Each region's box ``lo``, ``hi``."""
+
+    axes: np.ndarray
+    levels: tuple
     lo: np.ndarray
     hi: np.ndarray
 
@@ -81,37 +100,18 @@ class RegionIndex:
         return -bound[:, n:] - 1e-9, bound[:, :n] + 1e-9
 
     def _index(self):
-        """The index (None below ``boxes_from`` regions or without the kernel): the regions reordered
-        along the axis where the boxes are narrowest, in two runs: those of width at most ``reach`` (4
-        times the median) sorted by their box's low end (clipped at |t| <= 1 + LOCATE), then the wider
-        ones."""
+        """The grid (None below ``boxes_from`` regions or without the kernel), built at the first call."""
         with self._lock:
             if self._grid is None:
                 self._grid = False
                 if KERNEL is not None and len(self) >= self.boxes_from:
-                    lo, hi = self.boxes()
-                    edge = 1.0 + tol.LOCATE         # no point beyond it is located
-                    low = np.maximum(lo, -edge)
-                    widths = np.minimum(hi, edge) - low
-                    axis = int(np.argmin(np.median(widths, axis=0)))
-                    reach = 4.0 * float(np.median(widths[:, axis]))
-                    narrow = widths[:, axis] <= reach
-                    order = np.concatenate([np.flatnonzero(narrow)[np.argsort(lo[narrow, axis], kind="stable")],
-                                            np.flatnonzero(~narrow)])
-                    starts, ends = self.offsets[:-1], self.offsets[1:]
-                    sizes = (ends - starts)[order]
-                    rows = np.repeat(starts[order] - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
-                    self._grid = _Index(order, axis, reach, int(narrow.sum()),
-                                        np.ascontiguousarray(low[order[:narrow.sum()], axis]),
-                                        np.ascontiguousarray(self.E[rows]), np.ascontiguousarray(self.e[rows]),
-                                        np.concatenate([[0], np.cumsum(sizes)]).astype(np.intc),
-                                        np.ascontiguousarray(lo[order]), np.ascontiguousarray(hi[order]))
+                    self._grid = _grid(*self.boxes())
             return self._grid
 
     def containing(self, t) -> list[int]:
         """Indices of the regions that contain t (to ``tol.LOCATE``), deepest first (by value, then
         index); with the kernel by the C (regions_holding in native/cover.c)."""
-        if np.any(np.abs(t) > 1 + tol.LOCATE) or not len(self):
+        if np.any(np.abs(t) > EDGE) or not len(self):
             return []
         if KERNEL is None:
             v = np.maximum.reduceat(self.E @ t - self.e, self.offsets[:-1])
@@ -125,24 +125,52 @@ class RegionIndex:
         E, e, offsets = local.contiguous
         grid = self._index()
         t = np.ascontiguousarray(t, dtype=float)
+        n = E.shape[1]
         if not grid:
-            count = KERNEL.lib.regions_holding(E.shape[1], E.ctypes.data, e.ctypes.data, offsets.ctypes.data,  # cover.h
-                                               len(self), None, None, t.ctypes.data, tol.LOCATE,
+            count = KERNEL.lib.regions_holding(n, E.ctypes.data, e.ctypes.data, offsets.ctypes.data,  # cover.h
+                                               len(self), None, None, None, t.ctypes.data, tol.LOCATE,
                                                local.found.ctypes.data, local.value.ctypes.data)
             found, v = local.found[:count], local.value[:count]
             return found[np.argsort(v, kind="stable")].tolist()
-        n, x = E.shape[1], float(t[grid.axis])
-        a = int(np.searchsorted(grid.low, x - grid.reach - 1e-12, side="left"))
-        b = int(np.searchsorted(grid.low, x, side="right"))
         found, values = [], []
-        for first, last in ((a, b), (grid.narrow, len(grid.order))):       # the candidates, then the wide
-            if last > first:
-                count = KERNEL.lib.regions_holding(n, grid.E.ctypes.data, grid.e.ctypes.data,
-                                                   grid.offsets.ctypes.data + 4 * first, last - first,
-                                                   grid.lo.ctypes.data + 8 * n * first,
-                                                   grid.hi.ctypes.data + 8 * n * first, t.ctypes.data, tol.LOCATE,
-                                                   local.found.ctypes.data, local.value.ctypes.data)
-                found.append(grid.order[first + local.found[:count]])
+        for level in grid.levels:
+            listed = level.listed(t[grid.axes])
+            if len(listed):
+                count = KERNEL.lib.regions_holding(n, E.ctypes.data, e.ctypes.data, offsets.ctypes.data, len(listed),
+                                                   listed.ctypes.data, grid.lo.ctypes.data, grid.hi.ctypes.data,
+                                                   t.ctypes.data, tol.LOCATE, local.found.ctypes.data,
+                                                   local.value.ctypes.data)
+                found.append(local.found[:count].copy())
                 values.append(local.value[:count].copy())
+        if not found:
+            return []
         found, values = np.concatenate(found), np.concatenate(values)
         return found[np.lexsort((found, values))].tolist()     # by value, then index: as the scan of all
+
+
+def _grid(lo, hi) -> _Grid:
+    """The grids of boxes lo, hi (count x n) over the _AXES axes where their median width is least, the
+    finest with cells about that wide (at most _MAX_CELLS along an axis)."""
+    low, high = np.clip(lo, -EDGE, EDGE), np.clip(hi, -EDGE, EDGE)
+    median = np.median(high - low, axis=0)
+    axes = np.sort(np.argsort(median, kind="stable")[:_AXES])
+    cells = np.clip((2 * EDGE / np.maximum(median[axes], 1e-12)).astype(np.int64), 1, _MAX_CELLS)
+    left, levels = np.arange(len(lo)), []
+    while len(left):
+        width = 2 * EDGE / cells
+        a = np.clip(np.floor((low[left][:, axes] + EDGE) / width).astype(np.int64), 0, cells - 1)
+        b = np.clip(np.floor((high[left][:, axes] + EDGE) / width).astype(np.int64), 0, cells - 1)
+        span = b - a + 1
+        here = (np.prod(span, axis=1) <= _WIDE_CELLS) | np.all(cells == 1)
+        ids, a, span = left[here], a[here], span[here]
+        cell = np.zeros(len(ids), dtype=np.int64)
+        for l in range(len(axes)):            # each region repeated over its cells, axis by axis
+            count = span[:, l]
+            step = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+            cell = np.repeat(cell, count) * cells[l] + np.repeat(a[:, l], count) + step
+            ids, a, span = np.repeat(ids, count), np.repeat(a, count, axis=0), np.repeat(span, count, axis=0)
+        order = np.argsort(cell, kind="stable")     # ids ascending within a cell
+        levels.append(_Level(cells, width, np.searchsorted(cell[order], np.arange(int(np.prod(cells)) + 1)),
+                             np.ascontiguousarray(ids[order], dtype=np.intc)))
+        left, cells = left[~here], np.maximum(cells // 2, 1)
+    return _Grid(axes, tuple(levels), np.ascontiguousarray(lo), np.ascontiguousarray(hi))

@@ -580,11 +580,12 @@ int cover_facets(int n, const double *G, const double *g, const int *offsets, in
  * indices in found and their largest violations in value; a region is left at its first row violated by
  * more, and regions whose box (lo, hi, count x n; NULL for none) misses t are passed over. Returns how
  * many were found: coverage.py's point location. */
-int regions_holding(int n, const double *G, const double *g, const int *offsets, int count, const double *lo,
-                    const double *hi, const double *t, double margin, int *found, double *value)
+int regions_holding(int n, const double *G, const double *g, const int *offsets, int count, const int *list,
+                    const double *lo, const double *hi, const double *t, double margin, int *found, double *value)
 {
     int k = 0;
-    for (int r = 0; r < count; r++) {
+    for (int j = 0; j < count; j++) {
+        const int r = list != NULL ? list[j] : j;
         if (lo != NULL) {
             int out = 0;
             for (int l = 0; l < n && !out; l++)
