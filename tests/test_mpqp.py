@@ -328,8 +328,8 @@ REGION_CASES = {
 }
 
 
-def test_the_grids_of_boxes_locate_as_a_scan_of_every_region():
-    """RegionIndex from its grids of proved boxes (pop_mpqp1_006: 2,375 regions, three levels of cells)
+def test_the_tree_of_boxes_locates_as_a_scan_of_every_region():
+    """RegionIndex from its tree of proved boxes (forced on pop_mpqp1_006's 2,375 regions: 256 leaves)
     names the same regions, in the same order, as the C test of every region: at random points, at the
     regions' centres and at points of their facets' hyperplanes; and the regions named hold the point."""
     from empc.mpqp import coverage
@@ -340,7 +340,7 @@ def test_the_grids_of_boxes_locate_as_a_scan_of_every_region():
     centres = (scaled.centers - scaled.c) / scaled.s
     grid = RegionIndex(scaled.E, scaled.e, scaled.offsets, centres, boxes_from=0)
     scan = RegionIndex(scaled.E, scaled.e, scaled.offsets, centres, boxes_from=np.inf)
-    assert len(grid._index().levels) >= 2 and not scan._index()
+    assert grid._index().leaves == 256 and not scan._index()
     rng = np.random.default_rng(4)
     rows = rng.choice(len(scaled.e), 300, replace=False)
     owner = np.searchsorted(scaled.offsets, rows, side="right") - 1
@@ -369,15 +369,17 @@ def test_the_pieces_left_are_located_by_the_regions_boxes_as_by_a_scan(monkeypat
     problem = pop_problem(39)
     located = collections.Counter()
 
-    def checked(self, t, _containing=RegionIndex.containing):
-        found = _containing(self, t)
-        v = np.maximum.reduceat(self.E @ t - self.e, self.offsets[:-1])      # to rounding (C and BLAS sums)
+    def checked(self, points, _holding=RegionIndex.holding_any):
+        found = _holding(self, points)
+        v = np.min([np.maximum.reduceat(self.E @ t - self.e, self.offsets[:-1]) for t in points], axis=0)
+        # to rounding (C and BLAS sums)
         assert set(np.flatnonzero(v <= tol.LOCATE - 1e-15)) <= set(found) <= set(np.flatnonzero(v <= tol.LOCATE + 1e-15))
-        located["boxes" if self._grid else "scan"] += 1
+        assert found == sorted(found)
+        located["boxes" if self._tree else "scan"] += 1
         located["found"] += len(found)
         return found
 
-    monkeypatch.setattr(RegionIndex, "containing", checked)
+    monkeypatch.setattr(RegionIndex, "holding_any", checked)
     scanned = solve_mpqp(problem)
     monkeypatch.setattr(solver, "_INDEXED_PIECES", 0)
     monkeypatch.setattr(solver, "INDEX_MIN", 0)

@@ -52,8 +52,11 @@ _COVER_FUNCTIONS = (
     Function("cover_facets", _INT, params("n:i, G:p, g:p, offsets:p, regions:i, row_at:p, row_count:p, values:p, "
                                            "region_centres:p, count:i, facet:p, region:p, slack:d, offset_tol:d, "
                                            "coverage:d, step:d, max_pieces:i, verdict:p, lps:p")),
-    Function("regions_holding", _INT, params("n:i, G:p, g:p, offsets:p, count:i, list:p, lo:p, hi:p, t:p, "
-                                              "margin:d, found:p, value:p")),
+    Function("regions_holding", _INT, params("n:i, G:p, g:p, offsets:p, count:i, lo:p, hi:p, t:p, margin:d, "
+                                              "found:p, value:p")),
+    Function("regions_in_tree", _INT, params("n:i, G:p, g:p, offsets:p, count:i, leaves:i, leaf_size:i, "
+                                              "node_lo:p, node_hi:p, order:p, lo:p, hi:p, points:i, t:p, margin:d, "
+                                              "found:p, value:p")),
 )
 
 

@@ -591,7 +591,7 @@ class _Enumerator:
                     self.unresolved += 1
                     continue
                 seen.add(spot)
-                holding = sorted({r for h in steps for r in index.containing(center + h * normal) if nonempty[r]})
+                holding = [r for r in index.holding_any(center + steps[:, None] * normal) if nonempty[r]]
                 beyond = [(G[bounds[r]:bounds[r + 1]], g[bounds[r]:bounds[r + 1]]) for r in holding]
                 beyond = [(Gr, gr) for Gr, gr in beyond         # not those on the facet's side
                           if not np.any(same_hyperplane(Gr, gr, normal, offset, tol.COVER_OFFSET))]

@@ -580,27 +580,79 @@ int cover_facets(int n, const double *G, const double *g, const int *offsets, in
  * indices in found and their largest violations in value; a region is left at its first row violated by
  * more, and regions whose box (lo, hi, count x n; NULL for none) misses t are passed over. Returns how
  * many were found: coverage.py's point location. */
-int regions_holding(int n, const double *G, const double *g, const int *offsets, int count, const int *list,
-                    const double *lo, const double *hi, const double *t, double margin, int *found, double *value)
+/* Region r's largest violation at t, or NAN once a row is violated by more than margin. */
+static double holding(int n, const double *G, const double *g, const int *offsets, int r, const double *t,
+                      double margin)
+{
+    double worst = -INFINITY;
+    for (int i = offsets[r]; i < offsets[r + 1]; i++) {
+        double v = dotk(n, G + (size_t)i * n, t) - g[i];
+        if (v > margin) return NAN;
+        if (v > worst) worst = v;
+    }
+    return worst;
+}
+
+static int outside_box(int n, const double *lo, const double *hi, const double *t)
+{
+    for (int l = 0; l < n; l++)
+        if (t[l] < lo[l] || t[l] > hi[l]) return 1;
+    return 0;
+}
+
+/* Whether the box lo .. hi misses the box tlo .. thi. */
+static int misses_box(int n, const double *lo, const double *hi, const double *tlo, const double *thi)
+{
+    for (int l = 0; l < n; l++)
+        if (thi[l] < lo[l] || tlo[l] > hi[l]) return 1;
+    return 0;
+}
+
+int regions_holding(int n, const double *G, const double *g, const int *offsets, int count, const double *lo,
+                    const double *hi, const double *t, double margin, int *found, double *value)
 {
     int k = 0;
-    for (int j = 0; j < count; j++) {
-        const int r = list != NULL ? list[j] : j;
-        if (lo != NULL) {
-            int out = 0;
-            for (int l = 0; l < n && !out; l++)
-                out = t[l] < lo[(size_t)r * n + l] || t[l] > hi[(size_t)r * n + l];
-            if (out) continue;
+    for (int r = 0; r < count; r++) {
+        if (lo != NULL && outside_box(n, lo + (size_t)r * n, hi + (size_t)r * n, t)) continue;
+        double worst = holding(n, G, g, offsets, r, t, margin);
+        if (!isnan(worst)) found[k] = r, value[k++] = worst;
+    }
+    return k;
+}
+
+int regions_in_tree(int n, const double *G, const double *g, const int *offsets, int count, int leaves,
+                    int leaf_size, const double *node_lo, const double *node_hi, const int *order,
+                    const double *lo, const double *hi, int points, const double *t, double margin, int *found,
+                    double *value)
+{
+    double tlo[64], thi[64];                    /* the points' hull (n <= 64, as the kernel's max_n) */
+    int stack[64], depth = 0, k = 0;
+    for (int l = 0; l < n; l++) {
+        tlo[l] = INFINITY, thi[l] = -INFINITY;
+        for (int p = 0; p < points; p++) {
+            if (t[(size_t)p * n + l] < tlo[l]) tlo[l] = t[(size_t)p * n + l];
+            if (t[(size_t)p * n + l] > thi[l]) thi[l] = t[(size_t)p * n + l];
         }
-        double worst = -INFINITY;
-        int i = offsets[r];
-        for (; i < offsets[r + 1]; i++) {
-            double v = dotk(n, G + (size_t)i * n, t) - g[i];
-            if (v > margin) break;
-            if (v > worst) worst = v;
+    }
+    stack[depth++] = 0;
+    while (depth > 0) {
+        int node = stack[--depth];
+        if (misses_box(n, node_lo + (size_t)node * n, node_hi + (size_t)node * n, tlo, thi)) continue;
+        if (node < leaves - 1) {                /* inner: children 2 node + 1, 2 node + 2 */
+            stack[depth++] = 2 * node + 2;
+            stack[depth++] = 2 * node + 1;
+            continue;
         }
-        if (i < offsets[r + 1]) continue;
-        found[k] = r, value[k++] = worst;
+        int first = (node - (leaves - 1)) * leaf_size, last = first + leaf_size < count ? first + leaf_size : count;
+        for (int j = first; j < last; j++) {
+            if (misses_box(n, lo + (size_t)j * n, hi + (size_t)j * n, tlo, thi)) continue;
+            double least = NAN;
+            for (int p = 0; p < points; p++) {
+                double worst = holding(n, G, g, offsets, order[j], t + (size_t)p * n, margin);
+                if (!isnan(worst) && !(worst >= least)) least = worst;
+            }
+            if (!isnan(least)) found[k] = order[j], value[k++] = least;
+        }
     }
     return k;
 }
