@@ -46,7 +46,6 @@ from empc.errors import BudgetError, InfeasibleError
 from empc.mpqp import lexicographic, polytope
 from empc.mpqp.kernel import REGION_BALL, REGION_OK, REGION_REJECTED, REGION_WEAK, Explorer, RegionKernel, StoredRegion
 from empc.mpqp.partition import Partition, Ragged, Regions
-from empc.mpqp.region_index import INDEX_MIN, RegionIndex
 from empc.mpqp.polytope import (
     SAME_CLOSE,
     LPCounter,
@@ -58,6 +57,7 @@ from empc.mpqp.polytope import (
 )
 from empc.mpqp.problem import MPQP
 from empc.mpqp.qp import least_distance_active_set
+from empc.mpqp.region_index import INDEX_MIN, RegionIndex
 
 _min, _max, _sum = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 
@@ -568,9 +568,8 @@ class _Enumerator:
         says whether the QP is infeasible beyond (the piece bounds Theta_f). Counts in
         ``self.unresolved`` the pieces that none covers and whose centre comes back (no progress). The
         points are located as the certificate locates them (:class:`RegionIndex`); from
-        _INDEXED_PIECES pieces among the regions whose proved boxes may hold them (a scan of every
-        region for each point would take about 4 h for the 89,767 pieces left on pop_mpqp1_051's
-        972,115 regions)."""
+        _INDEXED_PIECES pieces by a tree of the regions' proved boxes (a product of every row with the
+        points took about 4 h for the 89,767 pieces left on pop_mpqp1_051's 972,115 regions)."""
         if not self.deferred:
             return
         assert tol.COVER_SLACK == tol.LOCATE            # the index locates to LOCATE
