@@ -392,6 +392,22 @@ def test_the_pieces_left_are_located_by_the_regions_boxes_as_by_a_scan(monkeypat
         {k: v for k, v in scanned.stats.items() if k != "time"}
 
 
+def test_the_last_check_of_the_pieces_left_reports_its_progress(monkeypatch, capsys):
+    """The last check of the facet pieces left takes minutes on 10^6 regions, so it reports, as the
+    exploration does, once a second (here every call, the solver's clock stepping 2 s): pieces done of
+    all, and the CLI's line gives the time left. pop_mpqp1_040 leaves 26 pieces."""
+    import types
+    clock = itertools.count(0.0, 2.0)
+    monkeypatch.setattr(solver, "time", types.SimpleNamespace(perf_counter=lambda: next(clock)))
+    reports = []
+    solve_mpqp(pop_problem(39), progress=reports.append)
+    checks = [r for r in reports if "checking" in r]
+    assert [r["done"] for r in checks] == list(range(26)) and {r["total"] for r in checks} == {26}
+    assert all(r["regions"] == reports[-1]["regions"] > 1000 for r in checks)
+    solver._print_progress(checks[-1])
+    assert capsys.readouterr().err.startswith(f"  {checks[-1]['regions']} regions, checking the facet pieces left: 25 of 26, about ")
+
+
 def test_feasible_set_holds_every_region_and_feasible_theta():
     """Theta_f's rows hold on the whole feasible set: on pop_mpqp1_040 a point-wise cover meets the
     boundary at a piece near a corner of Theta_f, and that facet's row, taken as a facet of Theta_f,

@@ -577,7 +577,14 @@ class _Enumerator:
                             boxes_from=INDEX_MIN if len(self.deferred) >= _INDEXED_PIECES else np.inf)
         nonempty = bounds[1:] > bounds[:-1]
         steps = np.array([1e-9, 1e-8, 1e-7])
-        for piece, normal, offset, x0, N in self.deferred:
+        started = last_report = time.perf_counter()
+        for done, (piece, normal, offset, x0, N) in enumerate(self.deferred):
+            now = time.perf_counter()
+            if self.progress is not None and now - last_report > 1.0:      # minutes on 10^6 regions
+                last_report = now
+                self.progress({"regions": len(bounds) - 1, "frontier": 0, "lps": self.lp.count,
+                               "checking": "the facet pieces left", "done": done, "total": len(self.deferred),
+                               "elapsed": now - started})
             pieces, seen = [piece], set()
             while pieces:
                 A, b = pieces.pop()
@@ -979,5 +986,11 @@ def _without_cyclic_gc():
 
 
 def _print_progress(info):
+    if "checking" in info:          # the last check of the facet pieces left (_settle_deferred)
+        done, total, elapsed = info["done"], info["total"], info["elapsed"]
+        left = f", about {elapsed * (total - done) / done:.0f} s left" if done else ""
+        print(f"  {info['regions']} regions, checking {info['checking']}: {done} of {total}{left}, {elapsed:.1f} s",
+              file=sys.stderr, flush=True)
+        return
     print(f"  {info['regions']} regions, frontier {info['frontier']}, {info['lps']} LPs, "
           f"{info['elapsed']:.1f} s", file=sys.stderr, flush=True)
