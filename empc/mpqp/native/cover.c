@@ -576,30 +576,6 @@ int cover_facets(int n, const double *G, const double *g, const int *offsets, in
     return code;
 }
 
-/* The regions that hold t to `margin` (every row's violation G_i t - g_i at most margin), in order: their
- * indices in found and their largest violations in value; a region is left at its first row violated by
- * more, and regions whose box (lo, hi, count x n; NULL for none) misses t are passed over. Returns how
- * many were found: coverage.py's point location. */
-/* Region r's largest violation at t, or NAN once a row is violated by more than margin. */
-static double holding(int n, const double *G, const double *g, const int *offsets, int r, const double *t,
-                      double margin)
-{
-    double worst = -INFINITY;
-    for (int i = offsets[r]; i < offsets[r + 1]; i++) {
-        double v = dotk(n, G + (size_t)i * n, t) - g[i];
-        if (v > margin) return NAN;
-        if (v > worst) worst = v;
-    }
-    return worst;
-}
-
-static int outside_box(int n, const double *lo, const double *hi, const double *t)
-{
-    for (int l = 0; l < n; l++)
-        if (t[l] < lo[l] || t[l] > hi[l]) return 1;
-    return 0;
-}
-
 /* Whether the box lo .. hi misses the box tlo .. thi. */
 static int misses_box(int n, const double *lo, const double *hi, const double *tlo, const double *thi)
 {
@@ -608,14 +584,18 @@ static int misses_box(int n, const double *lo, const double *hi, const double *t
     return 0;
 }
 
+/* The regions that hold t to `margin` (every row's violation G_i t - g_i at most margin), in order: their
+ * indices in found and their largest violations in value; a region is left at its first row violated by
+ * more, and regions whose box (lo, hi, count x n; NULL for none) misses t are passed over. Returns how
+ * many were found: coverage.py's point location. */
 int regions_holding(int n, const double *G, const double *g, const int *offsets, int count, const double *lo,
                     const double *hi, const double *t, double margin, int *found, double *value)
 {
     int k = 0;
     for (int r = 0; r < count; r++) {
-        if (lo != NULL && outside_box(n, lo + (size_t)r * n, hi + (size_t)r * n, t)) continue;
-        double worst = holding(n, G, g, offsets, r, t, margin);
-        if (!isnan(worst)) found[k] = r, value[k++] = worst;
+        if (lo != NULL && misses_box(n, lo + (size_t)r * n, hi + (size_t)r * n, t, t)) continue;
+        double worst = violation(n, G, g, offsets, r, t, margin);
+        if (worst <= margin) found[k] = r, value[k++] = worst;
     }
     return k;
 }
@@ -646,12 +626,12 @@ int regions_in_tree(int n, const double *G, const double *g, const int *offsets,
         int first = (node - (leaves - 1)) * leaf_size, last = first + leaf_size < count ? first + leaf_size : count;
         for (int j = first; j < last; j++) {
             if (misses_box(n, lo + (size_t)j * n, hi + (size_t)j * n, tlo, thi)) continue;
-            double least = NAN;
+            double least = INFINITY;
             for (int p = 0; p < points; p++) {
-                double worst = holding(n, G, g, offsets, order[j], t + (size_t)p * n, margin);
-                if (!isnan(worst) && !(worst >= least)) least = worst;
+                double worst = violation(n, G, g, offsets, order[j], t + (size_t)p * n, margin);
+                if (worst < least) least = worst;
             }
-            if (!isnan(least)) found[k] = order[j], value[k++] = least;
+            if (least <= margin) found[k] = order[j], value[k++] = least;
         }
     }
     return k;
